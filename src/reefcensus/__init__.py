@@ -1,0 +1,16 @@
+"""reefcensus: counts and maps of reef animals and habitat from image surveys.
+
+The package is laid out as the data flow (see DESIGN.md):
+``survey`` (read + validate) -> ``detect`` -> ``localise`` -> ``aggregate`` -> ``analyse``,
+with ``segment``, ``simulate`` and ``report`` beside them. ``types`` holds the small data
+classes shared by every stage, ``frames`` the coordinate-frame conventions.
+"""
+
+from importlib.metadata import PackageNotFoundError, version
+
+try:
+    __version__ = version("reefcensus")
+except PackageNotFoundError:  # pragma: no cover - running from a source tree without install
+    __version__ = "0.0.0+unknown"
+
+__all__ = ["__version__"]

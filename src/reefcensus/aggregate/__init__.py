@@ -1,0 +1,1 @@
+"""Aggregation of repeat detections into individuals: DBSCAN, MHT, exact solver."""

@@ -1,0 +1,1 @@
+"""Analysis: quadrats and densities, statistics, structural complexity, MaxEnt SDM."""

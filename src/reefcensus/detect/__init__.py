@@ -1,0 +1,1 @@
+"""Detection: RetinaNet training, fine-tuning and inference (issue: detection)."""

@@ -1,0 +1,1 @@
+"""Segmentation of habitat-forming organisms from mosaic + DEM (uNet, uNet-RGBD, wNet)."""

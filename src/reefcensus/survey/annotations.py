@@ -1,0 +1,515 @@
+"""Annotation readers: COCO JSON, VIAME CSV, BIIGLE CSV report, Squidle+ export and a plain
+point CSV, all to the detections table (DESIGN.md section 4).
+
+Pixel convention: reefcensus uses OpenCV's (origin at the centre of the top-left pixel).
+COCO, VIAME, BIIGLE and Squidle+ measure from the top-left *corner*, so their coordinates
+lose 0.5 px on reading (and gain it back on writing).  The plain point CSV is in reefcensus'
+own convention.
+"""
+
+from __future__ import annotations
+
+import json
+from os import PathLike
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from reefcensus.errors import InputError
+from reefcensus.survey.tables import (
+    ReadResult,
+    Rejects,
+    numeric_columns,
+    read_csv_text,
+    reject_wrong_width,
+    require_columns,
+)
+
+DETECTION_COLUMNS = [
+    "detection_id",
+    "source",
+    "image_id",
+    "tile_id",
+    "timestamp",
+    "label",
+    "score",
+    "xmin",
+    "ymin",
+    "xmax",
+    "ymax",
+    "u",
+    "v",
+]
+
+#: Corner-origin pixel coordinates (COCO, VIAME, BIIGLE) minus this = reefcensus coordinates.
+CORNER_TO_CENTRE = 0.5
+
+
+def detections_frame(rows: dict[str, object] | pd.DataFrame, **extra_columns) -> pd.DataFrame:
+    """A detections table with the documented columns and dtypes (missing ones filled)."""
+    df = pd.DataFrame(rows).copy()
+    n = len(df)
+    defaults = {
+        "source": "image",
+        "image_id": None,
+        "tile_id": None,
+        "timestamp": np.nan,
+        "score": 1.0,
+    }
+    for c, v in defaults.items():
+        if c not in df:
+            df[c] = [v] * n
+    for a, b, c in (("u", "xmin", "xmax"), ("v", "ymin", "ymax")):
+        if a not in df:
+            df[a] = (df[b] + df[c]) / 2.0
+    if "detection_id" not in df:
+        df["detection_id"] = np.arange(n, dtype=np.int64)
+    for c, v in extra_columns.items():
+        df[c] = v
+    cols = DETECTION_COLUMNS + [c for c in df.columns if c not in DETECTION_COLUMNS]
+    df = df[cols]
+    return df.astype(
+        {c: float for c in ("timestamp", "score", "xmin", "ymin", "xmax", "ymax", "u", "v")}
+    )
+
+
+def _validate_boxes(df: pd.DataFrame, lines: np.ndarray, rejects: Rejects) -> np.ndarray:
+    bad = (df["xmax"] < df["xmin"]).to_numpy() | (df["ymax"] < df["ymin"]).to_numpy()
+    for i in np.flatnonzero(bad):
+        rejects.add(
+            int(lines[i]),
+            "bbox",
+            "box has max < min "
+            f"({df['xmin'].iloc[i]}, {df['ymin'].iloc[i]}, {df['xmax'].iloc[i]}, "
+            f"{df['ymax'].iloc[i]})",
+        )
+    return ~bad
+
+
+# --------------------------------------------------------------------------- COCO
+def read_coco(path: str | PathLike[str]) -> ReadResult:
+    """COCO object-detection JSON (``images``, ``annotations`` with ``bbox [x, y, w, h]``,
+    ``categories``); ``score`` is kept when present (detection results)."""
+    path = Path(path)
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+    except json.JSONDecodeError as exc:
+        raise InputError(path, f"not valid JSON: {exc.msg}", line=exc.lineno) from None
+    if not isinstance(data, dict):
+        raise InputError(path, "top level is not an object", expected="a COCO JSON object")
+    for key in ("images", "annotations", "categories"):
+        if not isinstance(data.get(key), list):
+            raise InputError(
+                path,
+                f"no '{key}' list",
+                field=key,
+                expected="COCO keys images, annotations, categories",
+            )
+    rejects = Rejects(path)
+    images = {}
+    for im in data["images"]:
+        if "id" not in im or "file_name" not in im:
+            raise InputError(
+                path, f"image entry without id/file_name: {str(im)[:80]}", field="images"
+            )
+        images[im["id"]] = im
+    categories = {c["id"]: c.get("name", str(c["id"])) for c in data["categories"]}
+    rows = []
+    for k, ann in enumerate(data["annotations"]):
+        where = f"annotations[{k}]"
+        if ann.get("image_id") not in images:
+            rejects.add(None, f"{where}.image_id", f"unknown image_id {ann.get('image_id')!r}")
+            continue
+        if ann.get("category_id") not in categories:
+            rejects.add(
+                None, f"{where}.category_id", f"unknown category_id {ann.get('category_id')!r}"
+            )
+            continue
+        bbox = ann.get("bbox")
+        try:
+            x, y, w, h = (float(b) for b in bbox)
+        except (TypeError, ValueError):
+            rejects.add(None, f"{where}.bbox", f"bbox is not [x, y, w, h]: {bbox!r}")
+            continue
+        if not all(np.isfinite([x, y, w, h])) or w < 0 or h < 0:
+            rejects.add(None, f"{where}.bbox", f"bbox has negative or non-finite size: {bbox!r}")
+            continue
+        im = images[ann["image_id"]]
+        rows.append(
+            {
+                "annotation_id": ann.get("id", k),
+                "image_id": Path(im["file_name"]).stem,
+                "image_file": im["file_name"],
+                "label": categories[ann["category_id"]],
+                "score": float(ann.get("score", 1.0)),
+                "xmin": x - CORNER_TO_CENTRE,
+                "ymin": y - CORNER_TO_CENTRE,
+                "xmax": x + w - CORNER_TO_CENTRE,
+                "ymax": y + h - CORNER_TO_CENTRE,
+                "image_width": im.get("width"),
+                "image_height": im.get("height"),
+            }
+        )
+    table = detections_frame(
+        pd.DataFrame(
+            rows,
+            columns=[
+                "annotation_id",
+                "image_id",
+                "image_file",
+                "label",
+                "score",
+                "xmin",
+                "ymin",
+                "xmax",
+                "ymax",
+                "image_width",
+                "image_height",
+            ],
+        )
+    )
+    return ReadResult(
+        table,
+        rejects.frame(),
+        "annotations",
+        "coco",
+        {"images": len(images), "categories": sorted(categories.values())},
+    )
+
+
+# --------------------------------------------------------------------------- VIAME
+def read_viame_csv(path: str | PathLike[str]) -> ReadResult:
+    """VIAME CSV: ``track id, image, frame, TL_x, TL_y, BR_x, BR_y, confidence, length``,
+    then ``species, confidence`` pairs (the most confident is the label) and optional
+    attribute columns starting with ``(``.  Lines starting with ``#`` are comments."""
+    import csv
+
+    path = Path(path)
+    rejects = Rejects(path)
+    rows = []
+    with open(path, encoding="utf-8-sig", newline="") as fh:
+        for n, row in enumerate(csv.reader(fh), 1):
+            if not row or row[0].lstrip().startswith("#") or not "".join(row).strip():
+                continue
+            cells = [c.strip() for c in row]
+            if len(cells) < 9:
+                rejects.add(n, None, f"{len(cells)} columns, expected at least 9")
+                continue
+            try:
+                track = int(cells[0])
+                frame = int(cells[2])
+                x0, y0, x1, y1, conf = (float(c) for c in cells[3:8])
+            except ValueError as exc:
+                rejects.add(n, None, f"not a number: {exc}")
+                continue
+            pairs = []
+            rest = [c for c in cells[9:] if not c.startswith("(")]
+            for name, score in zip(rest[0::2], rest[1::2], strict=False):
+                try:
+                    pairs.append((float(score), name))
+                except ValueError:
+                    break
+            if not pairs:
+                rejects.add(n, "species", "no species/confidence pair")
+                continue
+            if x1 < x0 or y1 < y0:
+                rejects.add(n, "bbox", f"box has BR < TL ({x0}, {y0}, {x1}, {y1})")
+                continue
+            best_score, label = max(pairs)
+            rows.append(
+                {
+                    "track_id": track,
+                    "image_id": Path(cells[1]).stem,
+                    "image_file": cells[1],
+                    "frame": frame,
+                    "label": label,
+                    "score": conf if conf >= 0 else best_score,
+                    "xmin": x0 - CORNER_TO_CENTRE,
+                    "ymin": y0 - CORNER_TO_CENTRE,
+                    "xmax": x1 - CORNER_TO_CENTRE,
+                    "ymax": y1 - CORNER_TO_CENTRE,
+                }
+            )
+    if not rows and not len(rejects):
+        raise InputError(path, "no detection rows", expected="VIAME CSV rows")
+    table = detections_frame(
+        pd.DataFrame(
+            rows,
+            columns=[
+                "track_id",
+                "image_id",
+                "image_file",
+                "frame",
+                "label",
+                "score",
+                "xmin",
+                "ymin",
+                "xmax",
+                "ymax",
+            ],
+        )
+    )
+    return ReadResult(table, rejects.frame(), "annotations", "viame", {})
+
+
+# --------------------------------------------------------------------------- BIIGLE
+BIIGLE_COLUMNS = ["label_name", "filename", "shape_name", "points"]
+
+
+def read_biigle_csv(path: str | PathLike[str]) -> ReadResult:
+    """BIIGLE image-annotation CSV report (columns include ``label_name, image_id, filename,
+    shape_name, points, annotation_id``; ``points`` is a JSON list of pixel coordinates).
+    Point -> a zero-size box; Circle ``[x, y, r]`` -> its bounding box; Rectangle, Polygon,
+    LineString, Ellipse -> the bounding box of their points."""
+    rejects = Rejects(path)
+    raw = read_csv_text(path)
+    require_columns(raw, path, BIIGLE_COLUMNS, "BIIGLE CSV report")
+    keep = reject_wrong_width(raw, rejects)
+    rows = []
+    for i, rec in enumerate(raw.to_dict("records")):
+        line = int(rec["_line"])
+        if not keep[i]:
+            continue
+        shape = str(rec["shape_name"])
+        try:
+            pts = np.asarray(json.loads(str(rec["points"])), dtype=float).ravel()
+        except (json.JSONDecodeError, ValueError, TypeError):
+            rejects.add(line, "points", f"not a JSON list of numbers: {rec['points']!r}")
+            continue
+        if shape == "Circle" and pts.size == 3:
+            x, y, r = pts
+            box = (x - r, y - r, x + r, y + r)
+        elif (
+            shape in ("Point", "Rectangle", "Polygon", "LineString", "Line", "Ellipse")
+            and pts.size >= 2
+            and pts.size % 2 == 0
+        ):
+            xs, ys = pts[0::2], pts[1::2]
+            box = (xs.min(), ys.min(), xs.max(), ys.max())
+        else:
+            rejects.add(
+                line, "shape_name", f"shape {shape!r} with {pts.size} coordinates is not understood"
+            )
+            continue
+        if not np.all(np.isfinite(box)):
+            rejects.add(line, "points", "non-finite coordinates")
+            continue
+        u = pts[0] if shape in ("Point", "Circle") else (box[0] + box[2]) / 2
+        v = pts[1] if shape in ("Point", "Circle") else (box[1] + box[3]) / 2
+        label = str(rec["label_name"])
+        if not label or label == "<NA>":
+            rejects.add(line, "label_name", "missing label")
+            continue
+        rows.append(
+            {
+                "annotation_id": rec.get("annotation_id"),
+                "image_id": Path(str(rec["filename"])).stem,
+                "image_file": str(rec["filename"]),
+                "label": label,
+                "shape": shape,
+                "xmin": box[0] - CORNER_TO_CENTRE,
+                "ymin": box[1] - CORNER_TO_CENTRE,
+                "xmax": box[2] - CORNER_TO_CENTRE,
+                "ymax": box[3] - CORNER_TO_CENTRE,
+                "u": u - CORNER_TO_CENTRE,
+                "v": v - CORNER_TO_CENTRE,
+            }
+        )
+    table = detections_frame(
+        pd.DataFrame(
+            rows,
+            columns=[
+                "annotation_id",
+                "image_id",
+                "image_file",
+                "label",
+                "shape",
+                "xmin",
+                "ymin",
+                "xmax",
+                "ymax",
+                "u",
+                "v",
+            ],
+        )
+    )
+    return ReadResult(table, rejects.frame(), "annotations", "biigle", {})
+
+
+# --------------------------------------------------------------------------- Squidle+
+SQUIDLE_REQUIRED = ["label.name", "point.x", "point.y"]
+SQUIDLE_MEDIA = ("point.media.key", "point.media.path_best", "point.media.path")
+
+
+def read_squidle_csv(
+    path: str | PathLike[str], *, image_size: tuple[int, int] | None = None
+) -> ReadResult:
+    """Squidle+ annotation export: ``label.name``, normalised ``point.x`` / ``point.y``
+    (0..1 of the image width/height), the media key or path, and ``point.pose.*`` fields.
+
+    ``image_size=(width, height)`` converts the points to pixels; without it ``u, v`` are
+    NaN and the normalised values are kept in ``u_norm, v_norm`` (``meta['normalised']``).
+    Rows without a label (unannotated points) are rejected with that reason.
+    """
+    rejects = Rejects(path)
+    raw = read_csv_text(path)
+    require_columns(raw, path, SQUIDLE_REQUIRED, "Squidle+ export")
+    media = next((c for c in SQUIDLE_MEDIA if c in raw.columns), None)
+    if media is None:
+        raise InputError(path, "no media column", line=1, expected=f"one of {list(SQUIDLE_MEDIA)}")
+    keep = reject_wrong_width(raw, rejects)
+    lines = raw["_line"].to_numpy()
+    numeric = {"u_norm": "point.x", "v_norm": "point.y"}
+    pose_fields = {
+        "timestamp": "point.pose.timestamp",
+        "latitude": "point.pose.lat",
+        "longitude": "point.pose.lon",
+        "depth": "point.pose.dep",
+        "altitude": "point.pose.alt",
+    }
+    optional = {k: c for k, c in pose_fields.items() if c in raw.columns and k != "timestamp"}
+    values, ok = numeric_columns(
+        raw, {**numeric, **optional}, lines, rejects, optional=frozenset(optional)
+    )
+    keep &= ok
+    label = raw["label.name"].fillna("")
+    for i in np.flatnonzero(keep & (label == "").to_numpy()):
+        rejects.add(int(lines[i]), "label.name", "point has no label (not annotated)")
+        keep[i] = False
+    out_of_range = ~values["u_norm"].between(0, 1) | ~values["v_norm"].between(0, 1)
+    for i in np.flatnonzero(keep & out_of_range.to_numpy()):
+        rejects.add(
+            int(lines[i]),
+            "point.x",
+            "normalised point outside 0..1: "
+            f"({values['u_norm'].iloc[i]}, {values['v_norm'].iloc[i]})",
+        )
+        keep[i] = False
+    df = values.loc[keep].copy()
+    df["label"] = label[keep].astype(str)
+    df["image_file"] = raw.loc[keep, media].astype(str)
+    df["image_id"] = [Path(p).stem for p in df["image_file"]]
+    if "point.pose.timestamp" in raw.columns:
+        ts = pd.to_datetime(
+            raw.loc[keep, "point.pose.timestamp"], errors="coerce", utc=True, format="ISO8601"
+        )
+        df["timestamp"] = (ts - pd.Timestamp(0, tz="UTC")).dt.total_seconds()
+    if "point.id" in raw.columns:
+        df["annotation_id"] = raw.loc[keep, "point.id"].astype(str)
+    if image_size is not None:
+        w, h = image_size
+        u = df["u_norm"] * w - CORNER_TO_CENTRE
+        v = df["v_norm"] * h - CORNER_TO_CENTRE
+    else:
+        u = v = pd.Series(np.nan, index=df.index)
+    df["xmin"] = df["xmax"] = df["u"] = u
+    df["ymin"] = df["ymax"] = df["v"] = v
+    table = detections_frame(df.reset_index(drop=True))
+    return ReadResult(
+        table, rejects.frame(), "annotations", "squidle", {"normalised": image_size is None}
+    )
+
+
+# --------------------------------------------------------------------------- point CSV
+POINT_COLUMNS = ["image_id", "u", "v", "label"]
+
+
+def read_point_csv(path: str | PathLike[str], *, box_size_px: float | None = None) -> ReadResult:
+    """reefcensus point CSV: ``image_id, u, v, label`` [``score, timestamp, source``], pixels
+    in reefcensus' convention.  ``box_size_px`` turns each point into a square box centred on
+    it (the thesis's one-click annotation); without it boxes have zero size."""
+    rejects = Rejects(path)
+    raw = read_csv_text(path)
+    require_columns(raw, path, POINT_COLUMNS, "point CSV")
+    keep = reject_wrong_width(raw, rejects)
+    lines = raw["_line"].to_numpy()
+    num = {"u": "u", "v": "v"}
+    opt = {c: c for c in ("score", "timestamp") if c in raw.columns}
+    values, ok = numeric_columns(raw, {**num, **opt}, lines, rejects, optional=frozenset(opt))
+    keep &= ok
+    for col in ("image_id", "label"):
+        empty = (raw[col].fillna("") == "").to_numpy()
+        for i in np.flatnonzero(keep & empty):
+            rejects.add(int(lines[i]), col, f"missing {col}")
+            keep[i] = False
+    if box_size_px is not None and not box_size_px > 0:
+        raise InputError(
+            path,
+            f"box_size_px = {box_size_px}",
+            field="box_size_px",
+            expected="a positive size in pixels",
+        )
+    half = 0.0 if box_size_px is None else box_size_px / 2.0
+    df = values.loc[keep].copy()
+    if "score" in df:
+        df["score"] = df["score"].fillna(1.0)
+    df["image_id"] = raw.loc[keep, "image_id"].astype(str)
+    df["label"] = raw.loc[keep, "label"].astype(str)
+    if "source" in raw.columns:
+        df["source"] = raw.loc[keep, "source"].astype(str)
+    df["xmin"], df["xmax"] = df["u"] - half, df["u"] + half
+    df["ymin"], df["ymax"] = df["v"] - half, df["v"] + half
+    table = detections_frame(df.reset_index(drop=True))
+    return ReadResult(table, rejects.frame(), "annotations", "points", {})
+
+
+def sniff_annotation_format(path: str | PathLike[str]) -> str | None:
+    path = Path(path)
+    try:
+        with open(path, encoding="utf-8-sig") as fh:
+            head = fh.read(4000)
+    except (OSError, UnicodeDecodeError):
+        return None
+    if path.suffix.lower() == ".json":
+        return "coco" if '"annotations"' in head and '"images"' in head else None
+    first = next((ln for ln in head.splitlines() if ln.strip()), "")
+    cols = {c.strip() for c in first.split(",")}
+    if first.startswith("#") and ("Track-id" in first or "Detection" in first):
+        return "viame"
+    if set(SQUIDLE_REQUIRED) <= cols:
+        return "squidle"
+    if set(BIIGLE_COLUMNS) <= cols:
+        return "biigle"
+    if set(POINT_COLUMNS) <= cols:
+        return "points"
+    cells = first.split(",")
+    if len(cells) >= 10:
+        try:
+            int(cells[0]), int(cells[2]), [float(c) for c in cells[3:8]]
+            return "viame"
+        except ValueError:
+            return None
+    return None
+
+
+READERS = {
+    "coco": read_coco,
+    "viame": read_viame_csv,
+    "biigle": read_biigle_csv,
+    "squidle": read_squidle_csv,
+    "points": read_point_csv,
+}
+
+
+def read_annotations(path: str | PathLike[str], format: str = "auto", **options) -> ReadResult:
+    """Read any supported annotation file to the detections table."""
+    if not Path(path).exists():
+        raise InputError(path, "file not found")
+    if format == "auto":
+        format = sniff_annotation_format(path) or ""
+        if not format:
+            raise InputError(
+                path,
+                "cannot tell the annotation format",
+                field="format",
+                expected=f"one of {sorted(READERS)}",
+            )
+    if format not in READERS:
+        raise InputError(
+            path,
+            f"unknown annotation format {format!r}",
+            field="format",
+            expected=f"one of {sorted(READERS)}",
+        )
+    return READERS[format](path, **options)

@@ -1,0 +1,124 @@
+"""``survey.toml``: the description of one survey, validated with pydantic.
+
+Example::
+
+    [survey]
+    name = "demo reef"
+    crs = "EPSG:32755"                # or omit, and give the origin for a local ENU frame
+    origin_latitude = -14.688         # origin of northing/easting in the navigation
+    origin_longitude = 145.448
+    mesh = "mesh.ply"
+    mosaic = "mosaic.tif"
+    dem = "dem.tif"
+
+    [navigation]
+    path = "navigation.csv"
+    format = "oplab"                  # auto | csv | acfr | oplab | metashape | colmap
+
+    [[cameras]]
+    id = "down"
+    calibration = "camera.yaml"
+
+    [images]
+    directory = "images"              # image paths are relative to it
+    missing_pose = "reject"           # or "error"
+
+Paths are relative to the TOML file.
+"""
+
+from __future__ import annotations
+
+import tomllib
+from pathlib import Path
+from typing import Literal
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
+
+from reefcensus.errors import InputError
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True)
+
+
+class SurveySection(_Strict):
+    name: str = "survey"
+    crs: str | int | None = None
+    origin_latitude: float | None = Field(default=None, ge=-90, le=90)
+    origin_longitude: float | None = Field(default=None, ge=-180, le=180)
+    mesh: Path | None = None
+    mosaic: Path | None = None
+    dem: Path | None = None
+
+
+class NavigationSection(_Strict):
+    path: Path
+    format: Literal["auto", "csv", "acfr", "oplab", "metashape", "colmap"] = "auto"
+    columns: dict[str, str] = Field(default_factory=dict)
+    angles: Literal["degrees", "radians"] = "degrees"
+    time_format: Literal["unix", "iso8601"] = "unix"
+    extrapolate: bool = False
+
+
+class CameraSection(_Strict):
+    id: str
+    calibration: Path
+    format: Literal["auto", "opencv", "acfr", "metashape", "colmap"] = "auto"
+    #: which camera of a multi-camera file (its id/label); default: by position in the list
+    name: str | None = None
+    #: R_B<-C (rows); default: downward looking, image top towards the bow
+    rotation: list[list[float]] | None = None
+    #: camera centre in the body frame (m)
+    translation: list[float] = Field(default_factory=lambda: [0.0, 0.0, 0.0])
+
+    @field_validator("rotation")
+    @classmethod
+    def _three_by_three(cls, v: list[list[float]] | None) -> list[list[float]] | None:
+        if v is not None and (len(v) != 3 or any(len(r) != 3 for r in v)):
+            raise ValueError("rotation must be 3 rows of 3 numbers (R_B<-C)")
+        return v
+
+    @field_validator("translation")
+    @classmethod
+    def _three(cls, v: list[float]) -> list[float]:
+        if len(v) != 3:
+            raise ValueError("translation must be 3 numbers (metres, body frame)")
+        return v
+
+
+class ImagesSection(_Strict):
+    #: CSV with image_id or path, timestamp [, camera_id]; default: images named in navigation
+    list: Path | None = None
+    directory: Path | None = None
+    missing_pose: Literal["reject", "error"] = "reject"
+
+
+class SurveyConfig(_Strict):
+    survey: SurveySection = Field(default_factory=SurveySection)
+    navigation: NavigationSection | None = None
+    cameras: list[CameraSection] = Field(default_factory=list)
+    images: ImagesSection = Field(default_factory=ImagesSection)
+
+
+def load_config(path: str | Path) -> SurveyConfig:
+    """Parse and validate a survey TOML; errors name the key and what was expected."""
+    path = Path(path)
+    if not path.exists():
+        raise InputError(path, "file not found", expected="a survey TOML file")
+    try:
+        data = tomllib.loads(path.read_text(encoding="utf-8"))
+    except tomllib.TOMLDecodeError as exc:
+        raise InputError(path, f"not valid TOML: {exc}") from None
+    try:
+        return SurveyConfig.model_validate(data)
+    except ValidationError as exc:
+        err = exc.errors()[0]
+        key = ".".join(str(p) for p in err["loc"])
+        given = err.get("input")
+        message = err["msg"]
+        if err["type"] == "extra_forbidden":
+            message = "unknown key"
+        elif given is not None and not isinstance(given, dict):
+            message += f", got {given!r}"
+        more = f" (and {len(exc.errors()) - 1} more problem(s))" if len(exc.errors()) > 1 else ""
+        raise InputError(path, message + more, field=key) from None

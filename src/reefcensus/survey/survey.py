@@ -1,0 +1,447 @@
+"""The :class:`Survey`: images with poses, cameras, CRS and the paths of mesh, mosaic and DEM."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from datetime import UTC, datetime
+from functools import cached_property
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+from pyproj import CRS
+
+from reefcensus.errors import InputError
+from reefcensus.frames import euler_from_rotation_world
+from reefcensus.progress import progress
+from reefcensus.survey.calibration import read_calibration
+from reefcensus.survey.config import CameraSection, SurveyConfig, load_config
+from reefcensus.survey.crs import local_crs, parse_crs
+from reefcensus.survey.mesh import mesh_summary, read_mesh
+from reefcensus.survey.navigation import (
+    Origin,
+    interpolate_poses,
+    navigation_to_world,
+    read_navigation,
+)
+from reefcensus.survey.raster import open_raster, raster_summary
+from reefcensus.survey.tables import (
+    REJECTED_COLUMNS,
+    Rejects,
+    empty_rejected,
+    numeric_columns,
+    read_csv_text,
+    reject_wrong_width,
+)
+from reefcensus.types import Camera
+
+IMAGE_COLUMNS = [
+    "image_id",
+    "path",
+    "timestamp",
+    "camera_id",
+    "x",
+    "y",
+    "z",
+    "roll",
+    "pitch",
+    "heading",
+    "altitude",
+]
+
+
+@dataclass(kw_only=True, eq=False)
+class Survey:
+    """One survey, as described by a ``survey.toml``.
+
+    Attributes
+    ----------
+    images : DataFrame
+        :data:`IMAGE_COLUMNS`: one row per image with a pose (W, radians).
+    rejected : DataFrame
+        ``file, line, field, reason``: every navigation row or image that could not be used.
+    navigation : DataFrame or None
+        World navigation (timestamp, x, y, z, roll, pitch, heading, altitude).
+    cameras : dict of Camera
+    crs : pyproj.CRS
+        The world frame W.
+    """
+
+    name: str
+    config_path: Path | None
+    crs: CRS
+    cameras: dict[str, Camera]
+    images: pd.DataFrame
+    rejected: pd.DataFrame
+    navigation: pd.DataFrame | None = None
+    mesh_path: Path | None = None
+    mosaic_path: Path | None = None
+    dem_path: Path | None = None
+    image_directory: Path | None = None
+    notes: list[str] = field(default_factory=list)
+
+    @cached_property
+    def mesh(self):
+        """The reef mesh (trimesh), loaded once."""
+        if self.mesh_path is None:
+            raise InputError(self.config_path, "the survey has no mesh", field="survey.mesh")
+        return read_mesh(self.mesh_path)
+
+    def image_files_found(self) -> int:
+        base = self.image_directory or (self.config_path.parent if self.config_path else Path())
+        paths = self.images["path"].tolist()
+        return sum(
+            (base / p).exists()
+            for p in progress(paths, description="checking image files", enabled=len(paths) > 1000)
+        )
+
+    def info(self, *, show_progress: bool = True) -> dict[str, Any]:
+        """Summary for ``reefcensus info`` (plain JSON types)."""
+        img = self.images
+        t = img["timestamp"].dropna()
+
+        def iso(v: float) -> str:
+            return datetime.fromtimestamp(v, tz=UTC).isoformat().replace("+00:00", "Z")
+
+        out: dict[str, Any] = {
+            "name": self.name,
+            "crs": self.crs.to_string() if self.crs.to_epsg() else self.crs.to_proj4(),
+            "crs_name": self.crs.name,
+            "images": len(img),
+            "image_files_found": self.image_files_found(),
+            "rejected": len(self.rejected),
+            "rejected_reasons": self.rejected["reason"].value_counts().to_dict()
+            if len(self.rejected)
+            else {},
+            "time_span": None
+            if t.empty
+            else {
+                "start": iso(t.min()),
+                "end": iso(t.max()),
+                "duration_s": float(t.max() - t.min()),
+            },
+            "extent": None
+            if img.empty
+            else {
+                "xmin": float(img["x"].min()),
+                "xmax": float(img["x"].max()),
+                "ymin": float(img["y"].min()),
+                "ymax": float(img["y"].max()),
+                "zmin": float(img["z"].min()),
+                "zmax": float(img["z"].max()),
+            },
+            "cameras": [c.summary() for c in self.cameras.values()],
+            "notes": self.notes,
+        }
+        if self.mesh_path is not None:
+            out["mesh"] = {"path": str(self.mesh_path), **mesh_summary(self.mesh_path, self.mesh)}
+        for key, p in (("mosaic", self.mosaic_path), ("dem", self.dem_path)):
+            if p is not None:
+                out[key] = {"path": str(p), **raster_summary(p, show_progress=show_progress)}
+        return out
+
+
+def _resolve(base: Path, p: Path | None, toml: Path, key: str) -> Path | None:
+    if p is None:
+        return None
+    full = p if p.is_absolute() else base / p
+    if not full.exists():
+        raise InputError(toml, f"file not found: {full}", field=key)
+    return full
+
+
+def _camera_from_section(
+    sec: CameraSection, index: int, base: Path, toml: Path, crs: CRS
+) -> Camera:
+    path = _resolve(base, sec.calibration, toml, f"cameras.{index}.calibration")
+    result = read_calibration(path, sec.format, crs=crs, camera_id=sec.id)
+    found: list[Camera] = result.meta["cameras"]
+    if sec.name is not None:
+        match = [c for c in found if c.camera_id == sec.name]
+        if not match:
+            raise InputError(
+                toml,
+                f"no camera {sec.name!r} in {path}",
+                field=f"cameras.{index}.name",
+                expected=f"one of {[c.camera_id for c in found]}",
+            )
+        cam = match[0]
+    elif len(found) == 1:
+        cam = found[0]
+    else:
+        raise InputError(
+            toml,
+            f"{path} holds cameras {[c.camera_id for c in found]}",
+            field=f"cameras.{index}.name",
+            expected="the name of the one to use",
+        )
+    if sec.rotation is not None:
+        R, t = np.array(sec.rotation, dtype=float), np.array(sec.translation, dtype=float)
+    else:
+        R, t = cam.R_body_from_camera, np.array(sec.translation, dtype=float)
+        rig = result.meta.get("rig_from_camera", {}).get(cam.camera_id)
+        if rig is not None:  # ACFR stereo rig mounted with the default (downward) rotation
+            R, t = R @ rig[0], t + R @ rig[1]
+    try:
+        cam = cam.with_extrinsic(R, t)
+    except ValueError as exc:
+        raise InputError(toml, str(exc), field=f"cameras.{index}.rotation") from None
+    return Camera(
+        camera_id=sec.id,
+        width=cam.width,
+        height=cam.height,
+        K=cam.K,
+        distortion=cam.distortion,
+        R_body_from_camera=cam.R_body_from_camera,
+        t_body_from_camera=cam.t_body_from_camera,
+    )
+
+
+def load_survey(path: str | Path) -> Survey:
+    """Read, validate and assemble a survey from its TOML description."""
+    toml = Path(path)
+    cfg: SurveyConfig = load_config(toml)
+    base = toml.parent
+    s = cfg.survey
+    mesh = _resolve(base, s.mesh, toml, "survey.mesh")
+    mosaic = _resolve(base, s.mosaic, toml, "survey.mosaic")
+    dem = _resolve(base, s.dem, toml, "survey.dem")
+    origin = None
+    if (s.origin_latitude is None) != (s.origin_longitude is None):
+        raise InputError(
+            toml,
+            "only one of origin_latitude / origin_longitude is given",
+            field="survey.origin_latitude",
+            expected="both, in degrees",
+        )
+    if s.origin_latitude is not None:
+        origin = Origin(latitude=s.origin_latitude, longitude=s.origin_longitude)
+    if s.crs is not None:
+        crs = parse_crs(s.crs, source=toml, field="survey.crs")
+    elif origin is not None:
+        crs = local_crs(origin.latitude, origin.longitude)
+    else:
+        raise InputError(
+            toml,
+            "the survey has no CRS",
+            field="survey.crs",
+            expected="crs = 'EPSG:...' or origin_latitude/origin_longitude for a local ENU frame",
+        )
+    for key, raster in (("survey.mosaic", mosaic), ("survey.dem", dem)):
+        if raster is not None:
+            with open_raster(raster) as ds:
+                if CRS.from_user_input(ds.crs.to_wkt()) != crs:
+                    raise InputError(
+                        raster,
+                        f"raster CRS {ds.crs} differs from the survey CRS {crs.name}",
+                        field=key,
+                        expected="the survey CRS",
+                    )
+    cameras: dict[str, Camera] = {}
+    for i, sec in enumerate(cfg.cameras):
+        if sec.id in cameras:
+            raise InputError(toml, f"duplicate camera id {sec.id!r}", field=f"cameras.{i}.id")
+        cameras[sec.id] = _camera_from_section(sec, i, base, toml, crs)
+    notes: list[str] = []
+    rejected = [empty_rejected()]
+    images = pd.DataFrame(columns=IMAGE_COLUMNS)
+    nav_world = None
+    nav = cfg.navigation
+    if nav is not None:
+        nav_path = _resolve(base, nav.path, toml, "navigation.path")
+        if not cameras:
+            raise InputError(
+                toml,
+                "navigation is given but no camera",
+                field="cameras",
+                expected="at least one [[cameras]] entry",
+            )
+        if nav.format in ("metashape", "colmap"):
+            images, rej = _images_from_camera_poses(nav_path, nav.format, crs, cameras, toml)
+            rejected.append(rej)
+        else:
+            opts = {}
+            if nav.format == "csv" or (nav.format == "auto" and nav.columns):
+                opts = {
+                    "columns": nav.columns,
+                    "angles": nav.angles,
+                    "time_format": nav.time_format,
+                }
+            fmt = "csv" if opts and nav.format == "auto" else nav.format
+            result = read_navigation(nav_path, fmt, **opts)
+            rejected.append(result.rejected)
+            use_origin = origin or result.meta.get("origin")
+            nav_world = navigation_to_world(result.table, crs, origin=use_origin, source=nav_path)
+            images, rej = _images_table(cfg, base, toml, nav_world, nav_path, cameras, notes)
+            rejected.append(rej)
+    images, rej = _reject_duplicates(images, toml)
+    rejected.append(rej)
+    images_dir = (
+        _resolve(base, cfg.images.directory, toml, "images.directory")
+        if cfg.images.directory
+        else None
+    )
+    return Survey(
+        name=s.name,
+        config_path=toml,
+        crs=crs,
+        cameras=cameras,
+        images=images.reset_index(drop=True)[IMAGE_COLUMNS],
+        rejected=pd.concat(
+            [r for r in rejected if len(r)] or [empty_rejected()], ignore_index=True
+        )[REJECTED_COLUMNS],
+        navigation=nav_world,
+        mesh_path=mesh,
+        mosaic_path=mosaic,
+        dem_path=dem,
+        image_directory=images_dir,
+        notes=notes,
+    )
+
+
+def _images_table(
+    cfg: SurveyConfig,
+    base: Path,
+    toml: Path,
+    nav: pd.DataFrame,
+    nav_path: Path,
+    cameras: dict[str, Camera],
+    notes: list[str],
+) -> tuple[pd.DataFrame, pd.DataFrame]:
+    camera_ids = list(cameras)
+    if cfg.images.list is not None:
+        list_path = _resolve(base, cfg.images.list, toml, "images.list")
+        rejects = Rejects(list_path)
+        raw = read_csv_text(list_path)
+        name_col = "path" if "path" in raw.columns else "image_id" if "image_id" in raw else None
+        if name_col is None or "timestamp" not in raw.columns:
+            raise InputError(
+                list_path,
+                "image list needs columns path (or image_id) and timestamp",
+                line=1,
+                expected="path,timestamp[,camera_id]",
+            )
+        keep = reject_wrong_width(raw, rejects)
+        values, ok = numeric_columns(
+            raw, {"timestamp": "timestamp"}, raw["_line"].to_numpy(), rejects
+        )
+        keep &= ok
+        cams = (
+            raw["camera_id"].fillna(camera_ids[0])
+            if "camera_id" in raw
+            else pd.Series([camera_ids[0]] * len(raw))
+        )
+        for i in np.flatnonzero(keep & ~cams.isin(camera_ids).to_numpy()):
+            rejects.add(
+                int(raw["_line"].iloc[i]),
+                "camera_id",
+                f"unknown camera {cams.iloc[i]!r}; declared: {camera_ids}",
+            )
+            keep[i] = False
+        paths = raw[name_col].astype(str).to_numpy()[keep]
+        times = values["timestamp"].to_numpy()[keep]
+        lines = raw["_line"].to_numpy()[keep]
+        cam_col = cams.to_numpy()[keep]
+    else:
+        rejects = Rejects(nav_path)
+        if "image" not in nav:
+            raise InputError(
+                toml,
+                f"{nav_path} names no images",
+                field="images.list",
+                expected="an image list CSV (path, timestamp)",
+            )
+        parts = [(nav["image"].to_numpy(), camera_ids[0])]
+        if "image_right" in nav:
+            if len(camera_ids) > 1:
+                parts.append((nav["image_right"].to_numpy(), camera_ids[1]))
+            else:
+                notes.append(
+                    f"{len(nav)} right-camera images in {nav_path.name} not used: "
+                    "only one camera is declared"
+                )
+        paths = np.concatenate([p for p, _ in parts])
+        cam_col = np.concatenate([[c] * len(p) for p, c in parts])
+        times = np.tile(nav["timestamp"].to_numpy(), len(parts))
+        lines = np.full(len(paths), -1)
+    t0, t1 = nav["timestamp"].iloc[0], nav["timestamp"].iloc[-1]
+    inside = (times >= t0) & (times <= t1)
+    if not cfg.navigation.extrapolate and not inside.all():
+        if cfg.images.missing_pose == "error":
+            interpolate_poses(nav, times, source=nav_path)  # raises with the details
+        for i in np.flatnonzero(~inside):
+            rejects.add(
+                int(lines[i]) if lines[i] > 0 else None,
+                "timestamp",
+                f"no_pose: image {paths[i]!r} at t={times[i]!r} is outside the "
+                f"navigation span {t0!r} .. {t1!r}",
+            )
+        paths, cam_col, times = paths[inside], cam_col[inside], times[inside]
+    poses = interpolate_poses(nav, times, extrapolate=cfg.navigation.extrapolate, source=nav_path)
+    poses.insert(0, "image_id", [Path(p).stem for p in paths])
+    poses.insert(1, "path", paths)
+    poses.insert(3, "camera_id", cam_col)
+    return poses, rejects.frame()
+
+
+def _images_from_camera_poses(
+    path: Path, fmt: str, crs: CRS, cameras: dict[str, Camera], toml: Path
+) -> tuple[pd.DataFrame, pd.DataFrame]:
+    """Images from a camera-pose export (Metashape, COLMAP): the body pose is the camera pose
+    composed with the inverse of the declared extrinsic, so ``R_W<-B R_B<-C`` is exact."""
+    result = read_calibration(path, fmt, crs=crs)
+    poses = result.table
+    by_source = {c.camera_id: c for c in result.meta["cameras"]}
+    declared = list(cameras.values())
+    rows = []
+    for rec in poses.to_dict("records"):
+        src = by_source.get(rec["camera_id"])
+        cam = (
+            next(
+                (c for c in declared if c.width == src.width and c.height == src.height),
+                declared[0],
+            )
+            if len(declared) > 1
+            else declared[0]
+        )
+        R_wb = rec["R_world_from_camera"] @ cam.R_body_from_camera.T
+        p_b = np.array([rec["x"], rec["y"], rec["z"]]) - R_wb @ cam.t_body_from_camera
+        rows.append((rec["image"], cam.camera_id, p_b, R_wb))
+    if not rows:
+        raise InputError(path, "no aligned cameras with poses", expected="camera transforms")
+    roll, pitch, heading = euler_from_rotation_world(np.array([r[3] for r in rows]))
+    P = np.array([r[2] for r in rows])
+    images = pd.DataFrame(
+        {
+            "image_id": [Path(r[0]).stem for r in rows],
+            "path": [r[0] for r in rows],
+            "timestamp": np.nan,
+            "camera_id": [r[1] for r in rows],
+            "x": P[:, 0],
+            "y": P[:, 1],
+            "z": P[:, 2],
+            "roll": roll,
+            "pitch": pitch,
+            "heading": heading,
+            "altitude": np.nan,
+        }
+    )
+    return images, result.rejected
+
+
+def _reject_duplicates(images: pd.DataFrame, toml: Path) -> tuple[pd.DataFrame, pd.DataFrame]:
+    rejects = Rejects(toml)
+    dup = images.duplicated(["image_id", "camera_id"], keep="first").to_numpy()
+    for i in np.flatnonzero(dup):
+        rejects.add(
+            None,
+            "image_id",
+            f"duplicate image_id {images['image_id'].iloc[i]!r} for camera "
+            f"{images['camera_id'].iloc[i]!r} (path {images['path'].iloc[i]!r}); "
+            "the first is kept",
+        )
+    bad = images[["x", "y", "z", "roll", "pitch", "heading"]].isna().any(axis=1).to_numpy() & ~dup
+    for i in np.flatnonzero(bad):
+        rejects.add(None, "pose", f"image {images['image_id'].iloc[i]!r} has a NaN pose")
+    return images.loc[~dup & ~bad], rejects.frame()

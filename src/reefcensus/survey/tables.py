@@ -1,0 +1,179 @@
+"""What every reader returns: the table it could use, and the rows it could not (with reasons)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from os import PathLike
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from reefcensus.errors import InputError
+
+#: Columns of every rejected table.
+REJECTED_COLUMNS = ["file", "line", "field", "reason"]
+
+
+@dataclass
+class ReadResult:
+    """A table read from a file, its rejected rows, and what the reader learnt about the file.
+
+    Attributes
+    ----------
+    table : DataFrame
+        The usable rows, with the documented columns of its kind.
+    rejected : DataFrame
+        One row per rejected input row: ``file, line, field, reason``.
+    kind : str
+        ``navigation``, ``calibration``, ``annotations``, ``mesh`` or ``raster``.
+    format : str
+        The concrete format recognised (``acfr-stereo-pose``, ``coco``, ...).
+    meta : dict
+        Format-specific facts (origin, cameras, attitude convention, ...).
+    """
+
+    table: pd.DataFrame
+    rejected: pd.DataFrame
+    kind: str
+    format: str
+    meta: dict[str, Any] = field(default_factory=dict)
+
+
+class Rejects:
+    """Collects rejected rows of one file."""
+
+    def __init__(self, path: str | PathLike[str]) -> None:
+        self.path = str(path)
+        self.rows: list[dict[str, Any]] = []
+
+    def add(self, line: int | None, field_name: str | None, reason: str) -> None:
+        self.rows.append({"file": self.path, "line": line, "field": field_name, "reason": reason})
+
+    def __len__(self) -> int:
+        return len(self.rows)
+
+    def frame(self) -> pd.DataFrame:
+        df = pd.DataFrame(self.rows, columns=REJECTED_COLUMNS)
+        return df.astype({"line": "Int64"})
+
+
+def empty_rejected() -> pd.DataFrame:
+    return pd.DataFrame(columns=REJECTED_COLUMNS).astype({"line": "Int64"})
+
+
+def numeric_columns(
+    raw: pd.DataFrame,
+    columns: dict[str, str],
+    lines: np.ndarray,
+    rejects: Rejects,
+    *,
+    optional: frozenset[str] = frozenset(),
+) -> tuple[pd.DataFrame, np.ndarray]:
+    """Convert text columns to floats, rejecting rows whose values are missing or not numbers.
+
+    Parameters
+    ----------
+    raw : DataFrame of str
+        The file's cells as text.
+    columns : dict
+        ``{output_name: column_in_raw}``.
+    lines : (n,) int
+        The file line of each row (1-based), for the rejected table.
+    optional : set of output names
+        Columns that may be empty (they become NaN) instead of rejecting the row.
+
+    Returns
+    -------
+    values : DataFrame of float, one column per output name
+    keep : (n,) bool, rows with every required value present and finite
+    """
+    out = {}
+    keep = np.ones(len(raw), dtype=bool)
+    for name, col in columns.items():
+        text = raw[col].astype("string").str.strip()
+        values = pd.to_numeric(text, errors="coerce").to_numpy(dtype=float, na_value=np.nan)
+        empty = (text.isna() | (text == "")).to_numpy(dtype=bool)
+        bad = ~np.isfinite(values)
+        if name in optional:
+            bad &= ~empty
+        for i in np.flatnonzero(bad & keep):
+            cell = "" if empty[i] else str(text.iloc[i])
+            reason = "missing value" if empty[i] else f"not a finite number: {cell!r}"
+            rejects.add(int(lines[i]), col, reason)
+        keep &= ~bad
+        out[name] = values
+    return pd.DataFrame(out, index=raw.index), keep
+
+
+def read_csv_text(path: str | PathLike[str], *, comment_prefix: str | None = None) -> pd.DataFrame:
+    """Read a CSV as text cells, with a ``_line`` column holding each row's file line."""
+    try:
+        with open(path, encoding="utf-8-sig", newline="") as fh:
+            text_lines = fh.read().splitlines()
+    except UnicodeDecodeError as exc:
+        raise InputError(path, f"not a UTF-8 text file ({exc.reason})") from None
+    except OSError as exc:
+        raise InputError(path, f"cannot read file: {exc.strerror}") from None
+    import csv
+
+    numbered = [
+        (i + 1, row)
+        for i, row in enumerate(csv.reader(text_lines))
+        if row
+        and not (comment_prefix and row[0].lstrip().startswith(comment_prefix))
+        and any(cell.strip() for cell in row)
+    ]
+    if not numbered:
+        raise InputError(path, "file is empty", expected="a header line and data rows")
+    header_line, header = numbered[0]
+    header = [h.strip() for h in header]
+    if len(set(header)) != len(header):
+        dup = sorted({h for h in header if header.count(h) > 1})
+        raise InputError(path, f"duplicate column names {dup}", line=header_line)
+    rows = []
+    line_numbers = []
+    rejects_width = []
+    for line, row in numbered[1:]:
+        if len(row) != len(header):
+            rejects_width.append((line, len(row)))
+            row = (row + [""] * len(header))[: len(header)]
+            # keep the row (marked) so the caller rejects it with a reason, not silently
+        rows.append([cell.strip() for cell in row])
+        line_numbers.append(line)
+    df = pd.DataFrame(rows, columns=header, dtype="string")
+    df["_line"] = np.array(line_numbers, dtype=int)
+    df.attrs["width_errors"] = {line: n for line, n in rejects_width}
+    df.attrs["header_width"] = len(header)
+    return df
+
+
+def reject_wrong_width(df: pd.DataFrame, rejects: Rejects) -> np.ndarray:
+    """Reject rows of :func:`read_csv_text` whose cell count differs from the header's."""
+    errors: dict[int, int] = df.attrs.get("width_errors", {})
+    lines = df["_line"].to_numpy()
+    keep = np.ones(len(df), dtype=bool)
+    for i, line in enumerate(lines):
+        if int(line) in errors:
+            rejects.add(
+                int(line),
+                None,
+                f"{errors[int(line)]} cells, expected {df.attrs['header_width']} as in the header",
+            )
+            keep[i] = False
+    return keep
+
+
+def require_columns(
+    df: pd.DataFrame, path: str | PathLike[str], required: list[str], what: str
+) -> None:
+    """Raise naming the first missing column of a table read from ``path``."""
+    missing = [c for c in required if c not in df.columns]
+    if missing:
+        found = [c for c in df.columns if c != "_line"]
+        raise InputError(
+            path,
+            f"{what}: missing column(s) {missing}; found {found}",
+            line=1,
+            expected=f"columns {required}",
+        )
