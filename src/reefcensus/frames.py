@@ -35,7 +35,8 @@ def rotation_ned_from_body(roll: ArrayLike, pitch: ArrayLike, heading: ArrayLike
 
 
 def euler_from_rotation_ned(rotation: Rotation) -> tuple[NDArray, NDArray, NDArray]:
-    """Inverse of :func:`rotation_ned_from_body`: ``(roll, pitch, heading)``, heading in [0, 2 pi)."""
+    """Inverse of :func:`rotation_ned_from_body`: ``(roll, pitch, heading)``, heading in
+    [0, 2 pi)."""
     zyx = np.atleast_2d(rotation.as_euler("ZYX"))
     heading = np.mod(zyx[:, 0], 2 * np.pi)
     return zyx[:, 2], zyx[:, 1], heading

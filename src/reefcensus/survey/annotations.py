@@ -370,7 +370,7 @@ def read_squidle_csv(
     }
     optional = {k: c for k, c in pose_fields.items() if c in raw.columns and k != "timestamp"}
     values, ok = numeric_columns(
-        raw, {**numeric, **optional}, lines, rejects, optional=frozenset(optional)
+        raw, {**numeric, **optional}, lines, rejects, optional=frozenset(optional), keep=keep
     )
     keep &= ok
     label = raw["label.name"].fillna("")
@@ -426,7 +426,9 @@ def read_point_csv(path: str | PathLike[str], *, box_size_px: float | None = Non
     lines = raw["_line"].to_numpy()
     num = {"u": "u", "v": "v"}
     opt = {c: c for c in ("score", "timestamp") if c in raw.columns}
-    values, ok = numeric_columns(raw, {**num, **opt}, lines, rejects, optional=frozenset(opt))
+    values, ok = numeric_columns(
+        raw, {**num, **opt}, lines, rejects, optional=frozenset(opt), keep=keep
+    )
     keep &= ok
     for col in ("image_id", "label"):
         empty = (raw[col].fillna("") == "").to_numpy()

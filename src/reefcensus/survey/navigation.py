@@ -222,7 +222,9 @@ def read_oplab_navigation(path: str | PathLike[str]) -> ReadResult:
         "longitude": "longitude [deg]",
     }
     lines = raw["_line"].to_numpy()
-    values, ok = numeric_columns(raw, mapping, lines, rejects, optional=frozenset({"altitude"}))
+    values, ok = numeric_columns(
+        raw, mapping, lines, rejects, optional=frozenset({"altitude"}), keep=keep
+    )
     keep &= ok
     image = raw["relative_path"].fillna("")
     for i in np.flatnonzero(keep & (image == "").to_numpy()):
@@ -316,7 +318,9 @@ def read_csv_navigation(
         numeric["altitude"] = present["altitude"]
     if time_format == "unix":
         numeric["timestamp"] = present["timestamp"]
-    values, ok = numeric_columns(raw, numeric, lines, rejects, optional=frozenset({"altitude"}))
+    values, ok = numeric_columns(
+        raw, numeric, lines, rejects, optional=frozenset({"altitude"}), keep=keep
+    )
     keep &= ok
     if time_format == "iso8601":
         text = raw[present["timestamp"]]

@@ -102,6 +102,9 @@ def raster_summary(path: str | PathLike[str], *, show_progress: bool = True) -> 
 
 
 def pixel_centre_to_world(transform, col: np.ndarray, row: np.ndarray) -> tuple[np.ndarray, ...]:
-    """World x, y of pixel centres (GeoTIFF transforms map pixel corners: add 0.5)."""
-    x, y = transform * (np.asarray(col, dtype=float) + 0.5, np.asarray(row, dtype=float) + 0.5)
-    return np.asarray(x), np.asarray(y)
+    """World x, y of pixel centres (GeoTIFF transforms map pixel corners; the centre of
+    pixel (col, row) is (col + 0.5, row + 0.5) in transform space)."""
+    from rasterio.transform import xy
+
+    x, y = xy(transform, np.asarray(row), np.asarray(col), offset="center")
+    return np.asarray(x, dtype=float), np.asarray(y, dtype=float)

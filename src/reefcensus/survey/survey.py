@@ -324,7 +324,7 @@ def _images_table(
             )
         keep = reject_wrong_width(raw, rejects)
         values, ok = numeric_columns(
-            raw, {"timestamp": "timestamp"}, raw["_line"].to_numpy(), rejects
+            raw, {"timestamp": "timestamp"}, raw["_line"].to_numpy(), rejects, keep=keep
         )
         keep &= ok
         cams = (

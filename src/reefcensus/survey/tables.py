@@ -69,6 +69,7 @@ def numeric_columns(
     rejects: Rejects,
     *,
     optional: frozenset[str] = frozenset(),
+    keep: np.ndarray | None = None,
 ) -> tuple[pd.DataFrame, np.ndarray]:
     """Convert text columns to floats, rejecting rows whose values are missing or not numbers.
 
@@ -82,6 +83,8 @@ def numeric_columns(
         The file line of each row (1-based), for the rejected table.
     optional : set of output names
         Columns that may be empty (they become NaN) instead of rejecting the row.
+    keep : (n,) bool, optional
+        Rows still in play; rows already rejected are not reported again.
 
     Returns
     -------
@@ -89,7 +92,7 @@ def numeric_columns(
     keep : (n,) bool, rows with every required value present and finite
     """
     out = {}
-    keep = np.ones(len(raw), dtype=bool)
+    keep = np.ones(len(raw), dtype=bool) if keep is None else keep.copy()
     for name, col in columns.items():
         text = raw[col].astype("string").str.strip()
         values = pd.to_numeric(text, errors="coerce").to_numpy(dtype=float, na_value=np.nan)
