@@ -63,8 +63,9 @@ def test_viame_writer_puts_individual_in_track_column(write, tmp_path):
     table = r.table.assign(individual_id=[5, 5, 9])
     again = read_annotations(write_viame_csv(table, tmp_path / "out.csv"))
     assert again.table["track_id"].tolist() == [5, 5, 9]
-    np.testing.assert_allclose(again.table[["xmin", "ymin", "xmax", "ymax"]],
-                               r.table[["xmin", "ymin", "xmax", "ymax"]])
+    np.testing.assert_allclose(
+        again.table[["xmin", "ymin", "xmax", "ymax"]], r.table[["xmin", "ymin", "xmax", "ymax"]]
+    )
 
 
 BIIGLE = (
@@ -128,9 +129,13 @@ def test_point_csv_with_box_size(write):
 def test_every_reader_yields_the_detection_columns(fmt, write):
     from reefcensus.survey.annotations import DETECTION_COLUMNS
 
-    files = {"coco": ("a.json", json.dumps(coco_doc())), "viame": ("a.csv", VIAME),
-             "biigle": ("a.csv", BIIGLE), "squidle": ("a.csv", SQUIDLE),
-             "points": ("a.csv", "image_id,u,v,label\nm,1,2,x\n")}
+    files = {
+        "coco": ("a.json", json.dumps(coco_doc())),
+        "viame": ("a.csv", VIAME),
+        "biigle": ("a.csv", BIIGLE),
+        "squidle": ("a.csv", SQUIDLE),
+        "points": ("a.csv", "image_id,u,v,label\nm,1,2,x\n"),
+    }
     r = read_annotations(write(*files[fmt]), fmt)
     assert list(r.table.columns[: len(DETECTION_COLUMNS)]) == DETECTION_COLUMNS
     assert r.table["detection_id"].is_unique

@@ -62,9 +62,11 @@ def _acfr_block(name, w, h, k, dist, R, t):
 
 def test_acfr_stereo_calib(write):
     R_right = np.round(cv2.Rodrigues(np.array([0.0, 0.01, 0.0]))[0], 12)
-    text = "% ACFR stereo calibration\n" + _acfr_block(
-        "LEFT", 1360, 1024, K, DIST[:4], np.eye(3), [0, 0, 0]
-    ) + _acfr_block("RIGHT", 1360, 1024, K, DIST[:4], R_right, [0.1, 0, 0])
+    text = (
+        "% ACFR stereo calibration\n"
+        + _acfr_block("LEFT", 1360, 1024, K, DIST[:4], np.eye(3), [0, 0, 0])
+        + _acfr_block("RIGHT", 1360, 1024, K, DIST[:4], R_right, [0.1, 0, 0])
+    )
     r = read_calibration(write("stereo.calib", text))
     left, right = r.meta["cameras"]
     assert (left.camera_id, right.camera_id) == ("LEFT", "RIGHT")

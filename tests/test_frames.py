@@ -45,9 +45,7 @@ def test_downward_camera_axes():
     np.testing.assert_allclose(Rw @ [0, -1, 0], [0, 1, 0])  # image top is north
 
 
-@given(
-    st.floats(-1.5, 1.5), st.floats(-1.5, 1.5), st.floats(0, 2 * np.pi - 1e-9)
-)
+@given(st.floats(-1.5, 1.5), st.floats(-1.5, 1.5), st.floats(0, 2 * np.pi - 1e-9))
 def test_euler_round_trip(roll, pitch, heading):
     R = rotation_world_from_body(roll, pitch, heading)
     r, p, h = euler_from_rotation_world(R)

@@ -61,8 +61,18 @@ def test_nodata_honoured(tmp_path):
     p = tmp_path / "d.tif"
     data = np.ones((10, 20), dtype="float32")
     data[:2, :5] = -9999
-    with rasterio.open(p, "w", driver="GTiff", width=20, height=10, count=1, dtype="float32",
-                       crs="EPSG:32755", transform=from_origin(0, 10, 1, 1), nodata=-9999) as ds:
+    with rasterio.open(
+        p,
+        "w",
+        driver="GTiff",
+        width=20,
+        height=10,
+        count=1,
+        dtype="float32",
+        crs="EPSG:32755",
+        transform=from_origin(0, 10, 1, 1),
+        nodata=-9999,
+    ) as ds:
         ds.write(data, 1)
     s = raster_summary(p, show_progress=False)
     assert s["nodata_fraction"] == pytest.approx(10 / 200)

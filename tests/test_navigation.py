@@ -113,8 +113,15 @@ def test_csv_mapping_radians_and_elevation(write):
     r = read_navigation(
         p,
         "csv",
-        columns={"timestamp": "t", "x": "E", "y": "N", "elevation": "elev", "roll": "r",
-                 "pitch": "p", "heading": "h"},
+        columns={
+            "timestamp": "t",
+            "x": "E",
+            "y": "N",
+            "elevation": "elev",
+            "roll": "r",
+            "pitch": "p",
+            "heading": "h",
+        },
         angles="radians",
     )
     world = navigation_to_world(r.table, UTM)
@@ -140,11 +147,18 @@ def test_csv_iso_times_and_latlon(write):
 
 
 def _nav(headings_deg, times=(0.0, 10.0)):
-    return pd.DataFrame({
-        "timestamp": list(times), "x": [0.0, 10.0], "y": [0.0, -20.0], "z": [-5.0, -7.0],
-        "roll": [0.0, 0.0], "pitch": [0.0, 0.0], "heading": np.deg2rad(headings_deg),
-        "altitude": [2.0, 3.0],
-    })
+    return pd.DataFrame(
+        {
+            "timestamp": list(times),
+            "x": [0.0, 10.0],
+            "y": [0.0, -20.0],
+            "z": [-5.0, -7.0],
+            "roll": [0.0, 0.0],
+            "pitch": [0.0, 0.0],
+            "heading": np.deg2rad(headings_deg),
+            "altitude": [2.0, 3.0],
+        }
+    )
 
 
 def test_interpolation_linear_and_slerp():

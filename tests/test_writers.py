@@ -12,12 +12,18 @@ UTM = parse_crs("EPSG:32755")
 
 
 def individuals():
-    return pd.DataFrame({
-        "individual_id": [1, 2], "label": ["Panulirus cygnus", "Panulirus cygnus"],
-        "x": [332891.0, 332900.0], "y": [8375608.0, 8375610.0], "z": [-10.0, -11.5],
-        "t_first": [1700000000.0, 1700000100.0], "n_detections": [3, 1],
-        "image_ids": [["a", "b", "c"], ["d"]],
-    })
+    return pd.DataFrame(
+        {
+            "individual_id": [1, 2],
+            "label": ["Panulirus cygnus", "Panulirus cygnus"],
+            "x": [332891.0, 332900.0],
+            "y": [8375608.0, 8375610.0],
+            "z": [-10.0, -11.5],
+            "t_first": [1700000000.0, 1700000100.0],
+            "n_detections": [3, 1],
+            "image_ids": [["a", "b", "c"], ["d"]],
+        }
+    )
 
 
 def test_geopackage_layers_keep_crs_and_points(tmp_path):
@@ -39,8 +45,7 @@ def test_parquet_round_trip(tmp_path):
 
 def test_darwin_core_occurrences(tmp_path):
     out = pd.read_csv(write_darwin_core(individuals(), tmp_path / "occ.csv", UTM))
-    lon, lat = Transformer.from_crs(UTM, "EPSG:4326", always_xy=True).transform(332891.0,
-                                                                               8375608.0)
+    lon, lat = Transformer.from_crs(UTM, "EPSG:4326", always_xy=True).transform(332891.0, 8375608.0)
     assert out["basisOfRecord"].unique().tolist() == ["MachineObservation"]
     assert out["decimalLatitude"][0] == pytest.approx(lat, abs=1e-8)
     assert out["decimalLongitude"][0] == pytest.approx(lon, abs=1e-8)

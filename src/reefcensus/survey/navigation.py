@@ -94,7 +94,7 @@ def _check_time_order(path: str | PathLike[str], t: np.ndarray, lines: np.ndarra
         what = "repeats" if steps[i] == 0 else "is earlier than"
         raise InputError(
             path,
-            f"timestamp {t[i + 1]!r} {what} {t[i]!r} on line {lines[i]}; "
+            f"timestamp {float(t[i + 1])} {what} {float(t[i])} on line {lines[i]}; "
             "navigation must be in strictly increasing time order",
             line=int(lines[i + 1]),
             field="timestamp",
@@ -502,7 +502,7 @@ def interpolate_poses(
         raise InputError(
             source,
             f"{int(outside.sum())} time(s) outside the navigation span "
-            f"{t[0]!r} .. {t[-1]!r} (first: {first!r})",
+            f"{float(t[0])} .. {float(t[-1])} (first: {float(first)})",
             field="timestamp",
             expected="times within the navigation, or extrapolate = true",
         )

@@ -106,7 +106,7 @@ class Survey:
 
         out: dict[str, Any] = {
             "name": self.name,
-            "crs": self.crs.to_string() if self.crs.to_epsg() else self.crs.to_proj4(),
+            "crs": f"EPSG:{self.crs.to_epsg()}" if self.crs.to_epsg() else "local",
             "crs_name": self.crs.name,
             "images": len(img),
             "image_files_found": self.image_files_found(),
@@ -374,8 +374,8 @@ def _images_table(
             rejects.add(
                 int(lines[i]) if lines[i] > 0 else None,
                 "timestamp",
-                f"no_pose: image {paths[i]!r} at t={times[i]!r} is outside the "
-                f"navigation span {t0!r} .. {t1!r}",
+                f"no_pose: image {str(paths[i])!r} at t={float(times[i])} is outside the "
+                f"navigation span {float(t0)} .. {float(t1)}",
             )
         paths, cam_col, times = paths[inside], cam_col[inside], times[inside]
     poses = interpolate_poses(nav, times, extrapolate=cfg.navigation.extrapolate, source=nav_path)

@@ -1,0 +1,86 @@
+import json
+
+from typer.testing import CliRunner
+
+from reefcensus import __version__
+from reefcensus.cli import app
+
+runner = CliRunner()
+
+
+def run(*args):
+    return runner.invoke(app, [str(a) for a in args])
+
+
+def test_version():
+    r = run("--version")
+    assert r.exit_code == 0 and r.stdout.strip() == f"reefcensus {__version__}"
+
+
+def test_info_json(demo_survey):
+    r = run("info", demo_survey, "--json")
+    assert r.exit_code == 0, r.output
+    info = json.loads(r.stdout)
+    assert info["crs"] == "EPSG:32755" and info["images"] > 400
+    assert info["mesh"]["triangles"] == 20000
+    assert info["cameras"][0]["camera_id"] == "down"
+
+
+def test_info_text(demo_survey):
+    r = run("info", demo_survey)
+    assert r.exit_code == 0
+    assert "20000 triangles" in r.stdout and "EPSG:32755" in r.stdout
+
+
+def test_inspect_every_kind(demo_survey, real_data):
+    folder = demo_survey.parent
+    expected = {
+        folder / "navigation.csv": ("navigation", "oplab"),
+        folder / "camera.yaml": ("calibration", "opencv"),
+        folder / "mesh.ply": ("mesh", "ply"),
+        folder / "dem.tif": ("raster", "geotiff"),
+        real_data / "mcap_coral_colony.ply": ("mesh", "ply"),
+        real_data / "horseshoe_dem.tif": ("raster", "geotiff"),
+    }
+    for path, (kind, fmt) in expected.items():
+        r = run("inspect", path, "--json")
+        assert r.exit_code == 0, r.output
+        out = json.loads(r.stdout)
+        assert (out["kind"], out["format"]) == (kind, fmt)
+        if kind == "navigation":
+            assert out["rows"] > 400 and out["rejected"] == 0
+        if kind == "calibration":
+            assert out["cameras"][0]["width"] == 640
+        if kind == "mesh":
+            assert out["triangles"] > 0
+        if kind == "raster":
+            assert out["width"] > 0 and out["height"] > 0 and out["crs"]
+    coral = json.loads(run("inspect", real_data / "mcap_coral_colony.ply", "--json").stdout)
+    assert coral["triangles"] == 10939
+
+
+def test_inspect_annotations_reports_rejected(write):
+    p = write("points.csv", "image_id,u,v,label\na,1,2,urchin\nb,x,2,urchin\n")
+    out = json.loads(run("inspect", p, "--json").stdout)
+    assert (out["kind"], out["format"], out["rows"], out["rejected"]) == (
+        "annotations",
+        "points",
+        1,
+        1,
+    )
+    assert out["rejected_examples"][0]["line"] == 3
+
+
+def test_bad_file_exits_2_with_message(write):
+    p = write("survey.toml", "[survey]\ncrs = 'EPSG:4326'\n")
+    r = run("info", p)
+    assert r.exit_code == 2
+    assert "not projected" in r.stderr and "survey.crs" in r.stderr
+    assert r.stdout == ""
+
+
+def test_demo_command(tmp_path):
+    r = run("demo", tmp_path / "d", "--json")
+    assert r.exit_code == 0, r.output
+    out = json.loads(r.stdout)
+    assert out["survey_toml"].endswith("survey.toml") and out["images"] > 400

@@ -1,0 +1,153 @@
+import numpy as np
+import pandas as pd
+import pytest
+
+from reefcensus.errors import InputError
+from reefcensus.frames import rotation_world_from_body
+from reefcensus.survey import load_survey
+from reefcensus.survey.navigation import read_navigation
+
+
+def test_demo_survey_loads_with_poses(demo_survey):
+    s = load_survey(demo_survey)
+    nav = read_navigation(demo_survey.parent / "navigation.csv").table
+    assert len(s.images) == len(nav) and len(s.rejected) == 0
+    assert s.crs.to_epsg() == 32755
+    assert list(s.images.columns) == [
+        "image_id",
+        "path",
+        "timestamp",
+        "camera_id",
+        "x",
+        "y",
+        "z",
+        "roll",
+        "pitch",
+        "heading",
+        "altitude",
+    ]
+    first = s.images.iloc[0]
+    # the first lawnmower leg runs along grid east at 2 m altitude: grid heading pi/2
+    assert first["heading"] == pytest.approx(np.pi / 2, abs=1e-6)
+    assert first["image_id"] == "img_00000"
+    cam = s.cameras["down"]
+    np.testing.assert_allclose(cam.t_body_from_camera, [0.5, 0.0, 0.2])
+    # the camera looks down at zero attitude
+    R = rotation_world_from_body(0, 0, 0)[0] @ cam.R_body_from_camera
+    np.testing.assert_allclose(R @ [0, 0, 1], [0, 0, -1])
+
+
+def test_demo_info_summary(demo_survey):
+    info = load_survey(demo_survey).info(show_progress=False)
+    assert info["images"] > 400 and info["image_files_found"] == 0
+    assert info["mesh"]["triangles"] == 2 * 100 * 100
+    assert info["mosaic"]["width"] == 800 and info["dem"]["width"] == 400
+    assert info["dem"]["nodata_fraction"] == pytest.approx(0.01)
+    assert info["time_span"]["duration_s"] == info["images"] - 1
+    assert info["extent"]["xmax"] - info["extent"]["xmin"] == pytest.approx(17.5, abs=1e-3)
+
+
+def _write_survey(tmp_path, body: str, nav: str | None = None, images: str | None = None):
+    (tmp_path / "cam.json").write_text(
+        '{"camera_matrix": [[500, 0, 319.5], [0, 500, 239.5], [0, 0, 1]],'
+        ' "distortion_coefficients": [0, 0, 0, 0], "image_size": [640, 480]}'
+    )
+    if nav is not None:
+        (tmp_path / "nav.csv").write_text(nav)
+    if images is not None:
+        (tmp_path / "images.csv").write_text(images)
+    p = tmp_path / "survey.toml"
+    p.write_text(body)
+    return p
+
+
+NAV = (
+    "timestamp,x,y,depth,roll,pitch,heading\n100,0,0,10,0,0,0\n101,1,0,10,0,0,0\n102,2,0,10,0,0,0\n"
+)
+BASE = """
+[survey]
+crs = "EPSG:32755"
+[navigation]
+path = "nav.csv"
+format = "csv"
+[[cameras]]
+id = "down"
+calibration = "cam.json"
+"""
+
+
+def test_image_list_interpolated_and_outside_rejected(tmp_path):
+    p = _write_survey(
+        tmp_path,
+        BASE + '[images]\nlist = "images.csv"\n',
+        NAV,
+        "path,timestamp\na.jpg,100.5\nb.jpg,101.25\nc.jpg,150\nd.jpg,xx\n",
+    )
+    s = load_survey(p)
+    assert s.images["image_id"].tolist() == ["a", "b"]
+    np.testing.assert_allclose(s.images["x"], [0.5, 1.25])
+    reasons = s.rejected.set_index("line")["reason"]
+    assert reasons[4].startswith("no_pose") and "not a finite number" in reasons[5]
+    assert len(s.images) + len(s.rejected) == 4
+
+
+def test_missing_pose_error_mode(tmp_path):
+    p = _write_survey(
+        tmp_path,
+        BASE + '[images]\nlist = "images.csv"\nmissing_pose = "error"\n',
+        NAV,
+        "path,timestamp\na.jpg,100.5\nc.jpg,150\n",
+    )
+    with pytest.raises(InputError, match="outside the navigation span"):
+        load_survey(p)
+
+
+def test_duplicate_image_ids_rejected(tmp_path):
+    p = _write_survey(
+        tmp_path,
+        BASE + '[images]\nlist = "images.csv"\n',
+        NAV,
+        "path,timestamp\nx/a.jpg,100.5\ny/a.jpg,101\n",
+    )
+    s = load_survey(p)
+    assert s.images["path"].tolist() == ["x/a.jpg"]
+    assert "duplicate image_id 'a'" in s.rejected["reason"][0]
+
+
+def test_local_frame_from_origin(tmp_path):
+    body = BASE.replace('crs = "EPSG:32755"', "origin_latitude = -14.7\norigin_longitude = 145.4")
+    nav = NAV.replace("x,y", "easting,northing")
+    p = _write_survey(tmp_path, body, nav)
+    with pytest.raises(InputError, match="names no images") as exc:
+        load_survey(p)  # navigation names no images and there is no image list
+    assert exc.value.field == "images.list"
+    p = _write_survey(
+        tmp_path, body + '[images]\nlist = "images.csv"\n', nav, "path,timestamp\na.jpg,101.5\n"
+    )
+    s = load_survey(p)
+    assert s.crs.coordinate_operation.method_name == "Transverse Mercator"
+    # in the local frame of the origin, easting/northing are x/y (to float precision)
+    assert s.images["x"][0] == pytest.approx(1.5, abs=1e-6)
+    assert s.images["y"][0] == pytest.approx(0.0, abs=1e-6)
+
+
+def test_metashape_survey(tmp_path):
+    from test_calibration import metashape_xml
+
+    (tmp_path / "cameras.xml").write_text(metashape_xml())
+    p = tmp_path / "survey.toml"
+    p.write_text(
+        '[survey]\ncrs = "EPSG:32755"\n[navigation]\npath = "cameras.xml"\n'
+        'format = "metashape"\n[[cameras]]\nid = "gopro"\ncalibration = "cameras.xml"\n'
+    )
+    s = load_survey(p)
+    (img,) = s.images.to_dict("records")
+    assert img["image_id"] == "IMG_0001" and abs(img["roll"]) < 1e-6
+    assert s.rejected["reason"].tolist() == ["not aligned (no <transform>)"]
+    assert s.cameras["gopro"].fx == pytest.approx(1002.0)
+
+
+def test_images_table_is_a_dataframe_with_no_nan_poses(demo_survey):
+    s = load_survey(demo_survey)
+    assert isinstance(s.images, pd.DataFrame)
+    assert not s.images[["x", "y", "z", "roll", "pitch", "heading"]].isna().any().any()
