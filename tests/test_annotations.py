@@ -40,13 +40,17 @@ def test_coco_round_trip(write, tmp_path):
     assert again.table[cols].equals(r.table[cols])
 
 
-VIAME = """# 1: Detection or Track-id,2: Video or Image Identifier,3: Unique Frame Identifier,4-7: Img-bbox(TL_x,TL_y,BR_x,BR_y),8: Detection or Length Confidence,9: Target Length (0 or -1 if invalid),10-11+: Repeated Species,Confidence Pairs or Attributes
-# metadata,fps: 1
+VIAME = (
+    "# 1: Detection or Track-id,2: Video or Image Identifier,3: Unique Frame Identifier,"
+    "4-7: Img-bbox(TL_x,TL_y,BR_x,BR_y),8: Detection or Length Confidence,"
+    "9: Target Length (0 or -1 if invalid),10-11+: Repeated Species,Confidence Pairs\n"
+    """# metadata,fps: 1
 0,img_0001.png,0,100,120,150,160,0.9,-1,lobster,0.9,urchin,0.05
 0,img_0002.png,1,104,121,154,161,0.8,-1,lobster,0.8,(kp) head 120 130
 1,img_0002.png,1,300,10,320,30,0.7,-1,urchin,0.3,lobster,0.6
 2,img_0003.png,2,300,10
 """
+)
 
 
 def test_viame_label_is_most_confident_species(write):

@@ -11,9 +11,9 @@ from rasterio.transform import from_origin
 
 from reefcensus.errors import InputError
 from reefcensus.survey import load_survey, read_annotations, read_calibration, read_mesh
+from reefcensus.survey.crs import parse_crs
 from reefcensus.survey.inspect import inspect_file
 from reefcensus.survey.navigation import navigation_to_world, read_navigation
-from reefcensus.survey.crs import parse_crs
 from reefcensus.survey.raster import open_raster
 
 ACFR_ROW = "0 100.0 0 0 10 0 0 0 L0.tif R0.tif 2.0 1.5 0\n"
@@ -28,7 +28,7 @@ TOML_OK = (
 )
 
 
-def geotiff(path, crs="EPSG:32755", transform=from_origin(0, 10, 1, 1)):
+def geotiff(path, crs="EPSG:32755"):
     kw = {"crs": crs} if crs else {}
     with rasterio.open(
         path,
@@ -38,7 +38,7 @@ def geotiff(path, crs="EPSG:32755", transform=from_origin(0, 10, 1, 1)):
         height=4,
         count=1,
         dtype="float32",
-        transform=transform,
+        transform=from_origin(0, 10, 1, 1),
         **kw,
     ) as ds:
         ds.write(np.zeros((1, 4, 4), dtype="float32"))

@@ -3,7 +3,6 @@ import numpy as np
 import pytest
 from pyproj import Transformer
 
-from reefcensus.errors import InputError
 from reefcensus.frames import (
     R_BODY_FROM_DOWNWARD_CAMERA,
     euler_from_rotation_world,
@@ -37,7 +36,8 @@ def test_ros_camera_info_yaml(write):
         "image_width: 1280\nimage_height: 800\ncamera_name: narrow\n"
         "camera_matrix:\n  rows: 3\n  cols: 3\n  data: [800, 0, 320.5, 0, 810, 240.25, 0, 0, 1]\n"
         "distortion_model: plumb_bob\n"
-        "distortion_coefficients:\n  rows: 1\n  cols: 5\n  data: [-0.1, 0.02, 0.001, -0.002, 0.003]\n",
+        "distortion_coefficients:\n  rows: 1\n  cols: 5\n"
+        "  data: [-0.1, 0.02, 0.001, -0.002, 0.003]\n",
     )
     (cam,) = read_calibration(p).meta["cameras"]
     np.testing.assert_array_equal(cam.K, K)
