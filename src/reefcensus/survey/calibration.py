@@ -170,11 +170,11 @@ def read_acfr_calibration(path: str | PathLike[str]) -> ReadResult:
             except ValueError:
                 names[len(numbers) // 27] = token.strip(":[]")
     if not numbers or len(numbers) % 27:
-        line = numbers[-1][1] if numbers else None
+        last_line = numbers[-1][1] if numbers else None
         raise InputError(
             path,
             f"{len(numbers)} numbers, not a whole number of camera blocks",
-            line=line,
+            line=last_line,
             expected="27 numbers per camera: width height, K (9), k1 k2 p1 p2, R (9), t (3)",
         )
     cameras = []
@@ -212,14 +212,15 @@ def read_acfr_calibration(path: str | PathLike[str]) -> ReadResult:
 
 # --------------------------------------------------------------------------- Metashape
 def _floats(elem: ET.Element | None, path, what: str, n: int) -> np.ndarray:
-    if elem is None or not (elem.text or "").strip():
+    text = "" if elem is None else (elem.text or "")
+    if not text.strip():
         raise InputError(path, f"missing <{what}>", field=what, expected=f"{n} numbers")
     try:
-        values = np.array([float(t) for t in elem.text.split()])
+        values = np.array([float(t) for t in text.split()])
     except ValueError:
         raise InputError(
             path,
-            f"<{what}> is not numeric: {elem.text[:60]!r}",
+            f"<{what}> is not numeric: {text[:60]!r}",
             field=what,
             expected=f"{n} numbers",
         ) from None
@@ -276,7 +277,7 @@ def read_metashape_cameras(path: str | PathLike[str], crs: CRS | None = None) ->
 
         def val(tag: str, default: float = 0.0, calib: ET.Element = calib) -> float:
             e = calib.find(tag)
-            return default if e is None else float(e.text)
+            return default if e is None else float(e.text or default)
 
         if calib.find("f") is None:
             raise InputError(path, f"sensor {sid} calibration has no <f>", field="f")

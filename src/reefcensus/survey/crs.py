@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from functools import lru_cache
+from os import PathLike
 
 import numpy as np
 from numpy.typing import ArrayLike, NDArray
@@ -15,7 +16,9 @@ WGS84 = CRS.from_epsg(4326)
 ECEF = CRS.from_epsg(4978)
 
 
-def parse_crs(text: str | int, *, source: str | None = None, field: str | None = None) -> CRS:
+def parse_crs(
+    text: str | int, *, source: str | PathLike[str] | None = None, field: str | None = None
+) -> CRS:
     """A projected CRS (metres) from an EPSG code, ``"EPSG:n"``, PROJ string or WKT."""
     try:
         crs = CRS.from_user_input(text)

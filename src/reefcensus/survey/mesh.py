@@ -46,7 +46,7 @@ def read_mesh(path: str | PathLike[str]) -> trimesh.Trimesh:
 def coordinate_precision_m(path: str | PathLike[str], mesh: trimesh.Trimesh) -> float:
     """Worst spacing of representable vertex coordinates (m): float32 PLYs at UTM magnitudes
     lose precision (about 0.5 m at 8e6 m)."""
-    dtype = np.float64
+    dtype: type[np.floating] = np.float64
     path = Path(path)
     if path.suffix.lower() == ".ply":
         with open(path, "rb") as fh:

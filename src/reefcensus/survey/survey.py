@@ -143,8 +143,10 @@ class Survey:
 
 
 def _resolve(base: Path, p: Path | None, toml: Path, key: str) -> Path | None:
-    if p is None:
-        return None
+    return None if p is None else _resolve_file(base, p, toml, key)
+
+
+def _resolve_file(base: Path, p: Path, toml: Path, key: str) -> Path:
     full = p if p.is_absolute() else base / p
     if not full.exists():
         raise InputError(toml, f"file not found: {full}", field=key)
@@ -154,7 +156,7 @@ def _resolve(base: Path, p: Path | None, toml: Path, key: str) -> Path | None:
 def _camera_from_section(
     sec: CameraSection, index: int, base: Path, toml: Path, crs: CRS
 ) -> Camera:
-    path = _resolve(base, sec.calibration, toml, f"cameras.{index}.calibration")
+    path = _resolve_file(base, sec.calibration, toml, f"cameras.{index}.calibration")
     result = read_calibration(path, sec.format, crs=crs, camera_id=sec.id)
     found: list[Camera] = result.meta["cameras"]
     if sec.name is not None:
@@ -215,7 +217,7 @@ def load_survey(path: str | Path) -> Survey:
             field="survey.origin_latitude",
             expected="both, in degrees",
         )
-    if s.origin_latitude is not None:
+    if s.origin_latitude is not None and s.origin_longitude is not None:
         origin = Origin(latitude=s.origin_latitude, longitude=s.origin_longitude)
     if s.crs is not None:
         crs = parse_crs(s.crs, source=toml, field="survey.crs")
@@ -249,7 +251,7 @@ def load_survey(path: str | Path) -> Survey:
     nav_world = None
     nav = cfg.navigation
     if nav is not None:
-        nav_path = _resolve(base, nav.path, toml, "navigation.path")
+        nav_path = _resolve_file(base, nav.path, toml, "navigation.path")
         if not cameras:
             raise InputError(
                 toml,
@@ -310,8 +312,10 @@ def _images_table(
     notes: list[str],
 ) -> tuple[pd.DataFrame, pd.DataFrame]:
     camera_ids = list(cameras)
+    assert cfg.navigation is not None
+    extrapolate = cfg.navigation.extrapolate
     if cfg.images.list is not None:
-        list_path = _resolve(base, cfg.images.list, toml, "images.list")
+        list_path = _resolve_file(base, cfg.images.list, toml, "images.list")
         rejects = Rejects(list_path)
         raw = read_csv_text(list_path)
         name_col = "path" if "path" in raw.columns else "image_id" if "image_id" in raw else None
@@ -367,7 +371,7 @@ def _images_table(
         lines = np.full(len(paths), -1)
     t0, t1 = nav["timestamp"].iloc[0], nav["timestamp"].iloc[-1]
     inside = (times >= t0) & (times <= t1)
-    if not cfg.navigation.extrapolate and not inside.all():
+    if not extrapolate and not inside.all():
         if cfg.images.missing_pose == "error":
             interpolate_poses(nav, times, source=nav_path)  # raises with the details
         for i in np.flatnonzero(~inside):
@@ -378,7 +382,7 @@ def _images_table(
                 f"navigation span {float(t0)} .. {float(t1)}",
             )
         paths, cam_col, times = paths[inside], cam_col[inside], times[inside]
-    poses = interpolate_poses(nav, times, extrapolate=cfg.navigation.extrapolate, source=nav_path)
+    poses = interpolate_poses(nav, times, extrapolate=extrapolate, source=nav_path)
     poses.insert(0, "image_id", [Path(p).stem for p in paths])
     poses.insert(1, "path", paths)
     poses.insert(3, "camera_id", cam_col)
@@ -396,7 +400,7 @@ def _images_from_camera_poses(
     declared = list(cameras.values())
     rows = []
     for rec in poses.to_dict("records"):
-        src = by_source.get(rec["camera_id"])
+        src = by_source[rec["camera_id"]]
         cam = (
             next(
                 (c for c in declared if c.width == src.width and c.height == src.height),
