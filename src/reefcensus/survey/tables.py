@@ -118,6 +118,9 @@ def read_csv_text(path: str | PathLike[str], *, comment_prefix: str | None = Non
         raise InputError(path, f"not a UTF-8 text file ({exc.reason})") from None
     except OSError as exc:
         raise InputError(path, f"cannot read file: {exc.strerror}") from None
+    fast = _read_simple_csv(path, text_lines, comment_prefix)
+    if fast is not None:
+        return fast
     import csv
 
     numbered = [
@@ -148,6 +151,33 @@ def read_csv_text(path: str | PathLike[str], *, comment_prefix: str | None = Non
     df["_line"] = np.array(line_numbers, dtype=int)
     df.attrs["width_errors"] = {line: n for line, n in rejects_width}
     df.attrs["header_width"] = len(header)
+    return df
+
+
+def _read_simple_csv(
+    path: str | PathLike[str], text_lines: list[str], comment_prefix: str | None
+) -> pd.DataFrame | None:
+    """Fast path through pandas' C parser for the common case: no quotes, no blank or comment
+    lines, every row as wide as the header (so row i is on line i + 2).  None otherwise."""
+    if not text_lines or any('"' in ln for ln in text_lines):
+        return None
+    if comment_prefix and any(ln.lstrip().startswith(comment_prefix) for ln in text_lines):
+        return None
+    width = text_lines[0].count(",")
+    if any(not ln.strip() or ln.count(",") != width for ln in text_lines):
+        return None
+    import io
+
+    df = pd.read_csv(
+        io.StringIO("\n".join(text_lines)), dtype=str, na_filter=False, skip_blank_lines=False
+    )
+    df.columns = [str(c).strip() for c in df.columns]
+    if len(set(df.columns)) != len(df.columns) or any(c.startswith("Unnamed:") for c in df.columns):
+        return None  # let the careful reader name the problem
+    df = df.apply(lambda col: col.str.strip()).astype("string")
+    df["_line"] = np.arange(2, len(df) + 2, dtype=int)
+    df.attrs["width_errors"] = {}
+    df.attrs["header_width"] = width + 1
     return df
 
 
