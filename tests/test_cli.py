@@ -84,3 +84,11 @@ def test_demo_command(tmp_path):
     assert r.exit_code == 0, r.output
     out = json.loads(r.stdout)
     assert out["survey_toml"].endswith("survey.toml") and out["images"] > 400
+
+
+def test_info_plot_writes_png(demo_survey, tmp_path):
+    png = tmp_path / "overview.png"
+    r = run("info", demo_survey, "--plot", png, "--json")
+    assert r.exit_code == 0, r.output
+    assert json.loads(r.stdout)["plot"] == str(png)
+    assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

@@ -94,15 +94,24 @@ def _survey_lines(info: dict[str, Any]) -> list[str]:
 
 @app.command()
 def info(
-    survey: Annotated[Path, typer.Argument(help="survey.toml")], as_json: JsonFlag = False
+    survey: Annotated[Path, typer.Argument(help="survey.toml")],
+    plot: Annotated[
+        Path | None, typer.Option("--plot", help="Also draw the track over the mosaic (PNG).")
+    ] = None,
+    as_json: JsonFlag = False,
 ) -> None:
     """Summarise a survey: images, time span, extent, cameras, mesh, mosaic and DEM."""
     from reefcensus.survey import load_survey
 
     try:
-        result = load_survey(survey).info()
+        loaded = load_survey(survey)
+        result = loaded.info()
     except ReefcensusError as exc:
         _fail(exc)
+    if plot is not None:
+        from reefcensus.report.figures import plot_survey_overview
+
+        result["plot"] = str(plot_survey_overview(loaded, plot))
     _emit(result, as_json, _survey_lines(result))
 
 
@@ -135,17 +144,24 @@ def demo(
     as_json: JsonFlag = False,
 ) -> None:
     """Write the embedded synthetic survey and summarise it (the full pipeline comes later)."""
+    from reefcensus.report.figures import plot_survey_overview
     from reefcensus.simulate.demo import write_demo_survey
     from reefcensus.survey import load_survey
 
     toml = write_demo_survey(out_dir / "survey", seed=seed)
     err.print(f"demo survey written to {toml.parent}", highlight=False)
     try:
-        result = load_survey(toml).info()
+        loaded = load_survey(toml)
+        result = loaded.info()
     except ReefcensusError as exc:
         _fail(exc)
     result["survey_toml"] = str(toml)
-    _emit(result, as_json, [f"reefcensus info {toml}", "", *_survey_lines(result)])
+    result["plot"] = str(plot_survey_overview(loaded, out_dir / "survey_overview.png"))
+    _emit(
+        result,
+        as_json,
+        [f"reefcensus info {toml}", "", *_survey_lines(result), f"figure: {result['plot']}"],
+    )
 
 
 def main() -> None:

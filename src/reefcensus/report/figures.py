@@ -1,0 +1,63 @@
+"""Figures a person would rather look at than read."""
+
+from __future__ import annotations
+
+from os import PathLike
+from pathlib import Path
+
+import numpy as np
+from rasterio.enums import Resampling
+
+from reefcensus.survey.raster import open_raster
+
+
+def plot_survey_overview(survey, path: str | PathLike[str], *, max_pixels: int = 1200) -> Path:
+    """The vehicle track (image positions) over the mosaic, or over the DEM when there is no
+    mosaic; the raster is read decimated, never whole.  Returns the PNG path."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(7, 6), dpi=120)
+    raster = survey.mosaic_path or survey.dem_path
+    if raster is not None:
+        with open_raster(raster) as ds:
+            scale = max(1.0, max(ds.width, ds.height) / max_pixels)
+            shape = (int(ds.height / scale), int(ds.width / scale))
+            bands = [1, 2, 3] if ds.count >= 3 else [1]
+            data = ds.read(
+                bands, out_shape=(len(bands), *shape), masked=True, resampling=Resampling.average
+            )
+            extent = (ds.bounds.left, ds.bounds.right, ds.bounds.bottom, ds.bounds.top)
+        if len(bands) == 3:
+            rgb = np.moveaxis(data.filled(0), 0, -1).astype(float)
+            rgb = rgb / max(1.0, float(np.percentile(rgb, 99.5)))
+            ax.imshow(rgb.clip(0, 1), extent=extent, interpolation="nearest")
+        else:
+            im = ax.imshow(data[0], extent=extent, cmap="viridis", interpolation="nearest")
+            fig.colorbar(im, ax=ax, label="elevation (m)")
+    img = survey.images
+    if len(img):
+        ax.plot(img["x"], img["y"], "-", color="white", lw=0.8, alpha=0.8)
+        sc = ax.scatter(
+            img["x"],
+            img["y"],
+            c=img["timestamp"] - img["timestamp"].min(),
+            s=6,
+            cmap="plasma",
+            zorder=3,
+        )
+        fig.colorbar(sc, ax=ax, label="time since start (s)")
+    ax.set_xlabel("Easting (m)")
+    ax.set_ylabel("Northing (m)")
+    ax.set_title(f"{survey.name}: {len(img)} images")
+    ax.set_aspect("equal")
+    ax.ticklabel_format(useOffset=False, style="plain")
+    ax.tick_params(axis="x", labelrotation=30)
+    fig.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path)
+    plt.close(fig)
+    return path
