@@ -92,3 +92,19 @@ def test_info_plot_writes_png(demo_survey, tmp_path):
     assert r.exit_code == 0, r.output
     assert json.loads(r.stdout)["plot"] == str(png)
     assert png.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_text_output_keeps_brackets(write):
+    # column names such as 'depth [m]' must not be eaten as terminal markup
+    header = (
+        "relative_path,northing [m],easting [m],depth [m],roll [deg],pitch [deg],"
+        "heading [deg],altitude [m],timestamp [s],latitude [deg],longitude [deg]\n"
+    )
+    p = write(
+        "nav.csv",
+        header
+        + "a.png,1,2,n/a,0,0,0,2,100,-14.6,145.4\n"
+        + "b.png,1,2,3,0,0,0,2,101,-14.6,145.4\n",
+    )
+    r = run("inspect", p)
+    assert r.exit_code == 0 and "depth [m]" in r.stdout

@@ -10,6 +10,7 @@ from typing import Annotated, Any
 
 import typer
 from rich.console import Console
+from rich.markup import escape
 
 from reefcensus import __version__
 from reefcensus.errors import ReefcensusError
@@ -52,18 +53,18 @@ def _emit(result: dict[str, Any], as_json: bool, lines: list[str]) -> None:
 
 
 def _fail(exc: Exception) -> None:
-    err.print(f"[bold red]error:[/] {exc}", highlight=False)
+    err.print(f"[bold red]error:[/] {escape(str(exc))}", highlight=False)
     raise typer.Exit(code=2)
 
 
 def _survey_lines(info: dict[str, Any]) -> list[str]:
     lines = [
-        f"[bold]{info['name']}[/]  CRS {info['crs']} ({info['crs_name']})",
+        f"[bold]{escape(info['name'])}[/]  CRS {info['crs']} ({info['crs_name']})",
         f"images: {info['images']} with poses ({info['image_files_found']} files found), "
         f"{info['rejected']} rejected",
     ]
     for reason, n in list(info["rejected_reasons"].items())[:5]:
-        lines.append(f"  rejected x{n}: {reason}")
+        lines.append(f"  rejected x{n}: {escape(str(reason))}")
     if info["time_span"]:
         ts = info["time_span"]
         lines.append(f"time: {ts['start']} .. {ts['end']} ({ts['duration_s']:.0f} s)")
@@ -88,7 +89,7 @@ def _survey_lines(info: dict[str, Any]) -> list[str]:
                 f"{key}: {r['width']} x {r['height']} px x {r['bands']} band(s), "
                 f"{r['resolution_m'][0]:.4g} m/px, nodata {100 * r['nodata_fraction']:.1f} %"
             )
-    lines.extend(f"note: {n}" for n in info["notes"])
+    lines.extend(f"note: {escape(n)}" for n in info["notes"])
     return lines
 
 
@@ -128,10 +129,10 @@ def inspect(
         result = inspect_file(file, format)
     except ReefcensusError as exc:
         _fail(exc)
-    lines = [f"[bold]{file}[/]: {result['kind']} ({result['format']})"]
+    lines = [f"[bold]{escape(str(file))}[/]: {result['kind']} ({result['format']})"]
     for k, v in result.items():
         if k not in ("path", "kind", "format"):
-            lines.append(f"  {k}: {v}")
+            lines.append(f"  {k}: {escape(str(v))}")
     _emit(result, as_json, lines)
 
 
