@@ -1,0 +1,316 @@
+"""Localisers: detections -> the localised table (DESIGN.md section 4).
+
+- mosaic detections: pixel -> world through the GeoTIFF affine transform (pixel-centre
+  convention), z from the DEM by bilinear interpolation;
+- raw-image detections: undistort, cast a ray from the camera centre, first hit on the mesh;
+- surveys without a mesh: the flat-seafloor fallback intersects the ray with the horizontal
+  plane ``altitude`` metres below the vehicle.
+
+Every detection that enters leaves with a status: ``hit`` (placed), ``miss`` (the ray left
+the mesh), ``no_pose`` (its image has no pose in the survey, or no altitude for the flat
+fallback) or ``outside`` (beyond the mosaic/DEM, or on nodata).
+
+Geometry notes (the thesis, eqs. 3.2-3.11, has slips that are corrected here): the ray
+origin is the camera centre ``p_B + R_W<-B t_B<-C`` (eq. 3.2 omits the camera-to-vehicle
+extrinsic), the ray is rotated into W (eq. 3.7 is in the world frame, not the vehicle's),
+and the ray-triangle test uses Möller–Trumbore (eqs. 3.9-3.11: the plane offset is
+``D = N . p1`` and ``P - A = u AC + v AB``).
+"""
+
+from __future__ import annotations
+
+from os import PathLike
+
+import numpy as np
+import pandas as pd
+import rasterio
+from scipy.ndimage import map_coordinates
+
+from reefcensus.errors import InputError
+from reefcensus.localise.attitude import camera_poses
+from reefcensus.localise.camera import pixel_to_ray
+from reefcensus.localise.raycast import RayCaster, make_raycaster
+from reefcensus.survey.raster import open_raster, pixel_centre_to_world
+
+LOCALISED_COLUMNS = ["detection_id", "x", "y", "z", "triangle_id", "range_m", "status"]
+#: columns carried from the detections for the next stages
+CARRIED = ["image_id", "source", "label", "score", "timestamp", "u", "v"]
+STATUSES = ("hit", "miss", "no_pose", "outside")
+
+
+def _frame(detections: pd.DataFrame, n: int) -> pd.DataFrame:
+    out = pd.DataFrame(
+        {
+            "detection_id": detections["detection_id"].to_numpy(),
+            "x": np.full(n, np.nan),
+            "y": np.full(n, np.nan),
+            "z": np.full(n, np.nan),
+            "triangle_id": np.full(n, -1, dtype=np.int64),
+            "range_m": np.full(n, np.nan),
+            "status": np.full(n, "no_pose", dtype=object),
+        }
+    )
+    for c in CARRIED:
+        if c in detections:
+            out[c] = detections[c].to_numpy()
+    return out
+
+
+def sample_dem(
+    dem_path: str | PathLike[str], x: np.ndarray, y: np.ndarray, *, block: int = 1024
+) -> np.ndarray:
+    """Bilinear DEM heights at world points; NaN outside the raster or next to nodata.
+
+    Reads only the windows that hold points (blocks of ``block`` cells plus a 1-cell margin).
+    """
+    x, y = np.asarray(x, dtype=float), np.asarray(y, dtype=float)
+    z = np.full(x.shape, np.nan)
+    with open_raster(dem_path) as ds:
+        inv = ~ds.transform
+        col, row = inv @ (x, y)
+        # continuous coordinates of pixel centres: centre of (c, r) is at c + 0.5
+        fc, fr = np.asarray(col) - 0.5, np.asarray(row) - 0.5
+        # inside the raster (up to its outer edges); within half a cell of an edge the
+        # nearest cell centre's value is used
+        inside = (fc >= -0.5) & (fr >= -0.5) & (fc <= ds.width - 0.5) & (fr <= ds.height - 0.5)
+        inside &= np.isfinite(fc) & np.isfinite(fr)
+        fc = np.clip(fc, 0, ds.width - 1)
+        fr = np.clip(fr, 0, ds.height - 1)
+        bc, br = np.floor(fc / block).astype(int), np.floor(fr / block).astype(int)
+        keys = np.unique(np.column_stack([bc[inside], br[inside]]), axis=0)
+        for kc, kr in keys:
+            sel = inside & (bc == kc) & (br == kr)
+            c0, r0 = kc * block, kr * block
+            w = rasterio.windows.Window(
+                c0, r0, min(block + 1, ds.width - c0), min(block + 1, ds.height - r0)
+            )
+            data = ds.read(1, window=w, masked=True)
+            values = np.ma.getdata(data).astype(float)
+            bad = np.ma.getmaskarray(data).astype(float)
+            coords = np.vstack([fr[sel] - r0, fc[sel] - c0])
+            zi = map_coordinates(values, coords, order=1, mode="nearest")
+            near_bad = map_coordinates(bad, coords, order=1, mode="nearest") > 0
+            z[sel] = np.where(near_bad, np.nan, zi)
+    return z
+
+
+def localise_mosaic(
+    detections: pd.DataFrame,
+    mosaic_path: str | PathLike[str],
+    dem_path: str | PathLike[str] | None = None,
+) -> pd.DataFrame:
+    """Mosaic detections (``u, v`` in mosaic pixels) to world ``x, y`` and DEM ``z``."""
+    out = _frame(detections, len(detections))
+    with open_raster(mosaic_path) as ds:
+        u, v = detections["u"].to_numpy(float), detections["v"].to_numpy(float)
+        x, y = pixel_centre_to_world(ds.transform, u, v)
+        inside = (u >= -0.5) & (u < ds.width - 0.5) & (v >= -0.5) & (v < ds.height - 0.5)
+        if inside.any():
+            rows = np.clip(np.round(v[inside]).astype(int), 0, ds.height - 1)
+            cols = np.clip(np.round(u[inside]).astype(int), 0, ds.width - 1)
+            # nodata under the point: read the mask of the points' bounding window only
+            r0, r1, c0, c1 = rows.min(), rows.max() + 1, cols.min(), cols.max() + 1
+            mask = ds.dataset_mask(window=rasterio.windows.Window(c0, r0, c1 - c0, r1 - r0))
+            valid = np.zeros(len(u), dtype=bool)
+            valid[np.flatnonzero(inside)] = mask[rows - r0, cols - c0] > 0
+        else:
+            valid = inside
+    out["x"], out["y"] = np.where(valid, x, np.nan), np.where(valid, y, np.nan)
+    out["status"] = np.where(valid, "hit", "outside")
+    if dem_path is not None:
+        z = np.full(len(out), np.nan)
+        z[valid] = sample_dem(dem_path, x[valid], y[valid])
+        no_z = valid & ~np.isfinite(z)
+        out.loc[no_z, ["x", "y"]] = np.nan
+        out.loc[no_z, "status"] = "outside"
+        out["z"] = z
+    return out
+
+
+def image_rays(
+    detections: pd.DataFrame, images: pd.DataFrame, cameras, *, convention: str = "zyx-body"
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """World ray origins and unit directions of image detections.
+
+    Returns ``(origins (n, 3), directions (n, 3), has_pose (n,))``; rows without a pose are NaN.
+    """
+    n = len(detections)
+    origins = np.full((n, 3), np.nan)
+    dirs = np.full((n, 3), np.nan)
+    index = pd.Index(images["image_id"])
+    pos = index.get_indexer(detections["image_id"])
+    has_pose = pos >= 0
+    if has_pose.any():
+        rows = images.iloc[pos[has_pose]].reset_index(drop=True)
+        R, centres = camera_poses(rows, cameras, convention)
+        uv = detections.loc[has_pose, ["u", "v"]].to_numpy(float)
+        cam_ids = rows["camera_id"].to_numpy()
+        rays_c = np.empty((len(rows), 3))
+        for cam_id in np.unique(cam_ids):
+            sel = cam_ids == cam_id
+            rays_c[sel] = pixel_to_ray(cameras[cam_id], uv[sel])
+        origins[has_pose] = centres
+        dirs[has_pose] = np.einsum("nij,nj->ni", R, rays_c)
+    return origins, dirs, has_pose
+
+
+def localise_images(
+    detections: pd.DataFrame,
+    images: pd.DataFrame,
+    cameras,
+    *,
+    raycaster: RayCaster | None = None,
+    mesh=None,
+    convention: str = "zyx-body",
+    flat_seafloor: bool = False,
+) -> pd.DataFrame:
+    """Raw-image detections (``image_id, u, v``) to first hits on the mesh.
+
+    Give ``raycaster`` (built once per mesh and reused) or ``mesh``; with
+    ``flat_seafloor=True`` no mesh is needed (the plane ``altitude`` below the vehicle).
+    """
+    out = _frame(detections, len(detections))
+    if len(detections) == 0:
+        return out
+    for col in ("image_id", "u", "v"):
+        if col not in detections:
+            raise InputError(
+                None,
+                f"detections lack column {col!r}",
+                expected="the detections table (image_id, u, v, ...)",
+            )
+    o, d, has_pose = image_rays(detections, images, cameras, convention=convention)
+    if flat_seafloor:
+        pos = pd.Index(images["image_id"]).get_indexer(detections["image_id"])
+        alt = np.where(pos >= 0, images["altitude"].to_numpy(float)[pos], np.nan)
+        vehicle_z = np.where(pos >= 0, images["z"].to_numpy(float)[pos], np.nan)
+        plane_z = vehicle_z - alt
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t = (plane_z - o[:, 2]) / d[:, 2]
+        ok = has_pose & np.isfinite(alt)
+        hit = ok & np.isfinite(t) & (t > 0)
+        pts = o + t[:, None] * d
+        out.loc[hit, ["x", "y", "z"]] = pts[hit]
+        out.loc[hit, "range_m"] = t[hit]
+        out["status"] = np.where(hit, "hit", np.where(ok, "miss", "no_pose"))
+        return out
+    if raycaster is None:
+        if mesh is None:
+            raise InputError(
+                None, "no mesh to cast rays onto", expected="a survey mesh, or flat_seafloor=True"
+            )
+        raycaster = make_raycaster(mesh)
+    hits = raycaster.first_hit(o[has_pose], d[has_pose])
+    idx = np.flatnonzero(has_pose)
+    h = hits.hit
+    out.loc[idx[h], ["x", "y", "z"]] = hits.point[h]
+    out.loc[idx[h], "range_m"] = hits.t[h]
+    out.loc[idx, "triangle_id"] = hits.triangle_id
+    status = np.full(len(out), "no_pose", dtype=object)
+    status[idx] = np.where(h, "hit", "miss")
+    out["status"] = status
+    return out
+
+
+def localise(
+    detections: pd.DataFrame,
+    survey,
+    *,
+    convention: str = "zyx-body",
+    raycaster: RayCaster | None = None,
+    flat_seafloor: bool | None = None,
+) -> pd.DataFrame:
+    """Localise a detections table against a :class:`~reefcensus.survey.Survey`: mosaic rows
+    through the mosaic/DEM, image rows by ray casting (flat seafloor when there is no mesh)."""
+    source = (
+        detections["source"]
+        if "source" in detections
+        else pd.Series("image", index=detections.index)
+    )
+    parts = []
+    mosaic = (source == "mosaic").to_numpy()
+    if mosaic.any():
+        if survey.mosaic_path is None:
+            raise InputError(
+                survey.config_path,
+                "mosaic detections but the survey has no mosaic",
+                field="survey.mosaic",
+            )
+        parts.append(localise_mosaic(detections[mosaic], survey.mosaic_path, survey.dem_path))
+    if (~mosaic).any():
+        flat = survey.mesh_path is None if flat_seafloor is None else flat_seafloor
+        if raycaster is None and not flat:
+            raycaster = make_raycaster(survey.mesh)
+        parts.append(
+            localise_images(
+                detections[~mosaic],
+                survey.images,
+                survey.cameras,
+                raycaster=raycaster,
+                convention=convention,
+                flat_seafloor=flat,
+            )
+        )
+    out = pd.concat(parts) if parts else _frame(detections, 0)
+    order = pd.Index(out["detection_id"]).get_indexer(detections["detection_id"])
+    return out.iloc[order].reset_index(drop=True)
+
+
+def repeat_view_spread(localised: pd.DataFrame, group: str) -> pd.DataFrame:
+    """Per target: number of localised views, centroid, and the reprojection error of the
+    individual = mean distance of its localised repeat detections to their centroid (m)."""
+    hit = localised[localised["status"] == "hit"]
+    rows = []
+    for key, g in hit.groupby(group, sort=True):
+        p = g[["x", "y", "z"]].to_numpy(float)
+        c = p.mean(axis=0)
+        rows.append(
+            {
+                group: key,
+                "n_views": len(g),
+                "x": c[0],
+                "y": c[1],
+                "z": c[2],
+                "spread_m": float(np.linalg.norm(p - c, axis=1).mean()),
+            }
+        )
+    return pd.DataFrame(rows, columns=[group, "n_views", "x", "y", "z", "spread_m"])
+
+
+def compare_conventions(
+    detections: pd.DataFrame,
+    survey,
+    *,
+    group: str,
+    conventions: list[str] | None = None,
+    raycaster: RayCaster | None = None,
+) -> pd.DataFrame:
+    """Localise repeat views of the same targets (``group`` names the target) under each
+    attitude convention; report the mean multi-view spread (m), best first."""
+    from reefcensus.localise.attitude import CONVENTIONS
+
+    if group not in detections:
+        raise InputError(
+            None,
+            f"detections lack the target column {group!r}",
+            expected="a column naming which detections are the same target",
+        )
+    names = conventions or list(CONVENTIONS)
+    flat = survey.mesh_path is None
+    if raycaster is None and not flat:
+        raycaster = make_raycaster(survey.mesh)
+    rows = []
+    for name in names:
+        loc = localise(detections, survey, convention=name, raycaster=raycaster)
+        loc[group] = detections[group].to_numpy()
+        spread = repeat_view_spread(loc, group)
+        multi = spread[spread["n_views"] > 1]
+        rows.append(
+            {
+                "convention": name,
+                "targets": len(multi),
+                "hits": int((loc["status"] == "hit").sum()),
+                "mean_spread_m": float(multi["spread_m"].mean()) if len(multi) else np.nan,
+            }
+        )
+    return pd.DataFrame(rows).sort_values("mean_spread_m", na_position="last", ignore_index=True)

@@ -1,0 +1,93 @@
+"""Reprojection of world points into every image that sees them.
+
+For each point: candidate images from a KD-tree over camera centres (within
+``max_range_m``), projection into each candidate (in front, inside the image), then an
+occlusion test: a ray from the camera centre towards the point must first hit the mesh
+within ``tolerance_m`` of the point.  This gives the thesis's checks: repeat views of one
+target (Fig. 4.10) and the number of views per point (Table 4.2).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+from numpy.typing import ArrayLike
+from scipy.spatial import cKDTree
+
+from reefcensus.localise.attitude import camera_poses
+from reefcensus.localise.camera import project
+from reefcensus.localise.raycast import RayCaster
+
+VIEW_COLUMNS = ["point_id", "image_id", "camera_id", "u", "v", "distance_m"]
+
+
+def default_max_range(images: pd.DataFrame, cameras) -> float:
+    """A search radius that holds every camera's footprint: the largest slant range to the
+    image corners at the highest altitude (10 m when altitude is unknown)."""
+    alt = images["altitude"].to_numpy(float) if "altitude" in images else np.array([])
+    alt = alt[np.isfinite(alt)]
+    height = float(alt.max()) if alt.size else 10.0
+    worst = 1.0
+    for cam in cameras.values():
+        half_w = max(cam.cx + 0.5, cam.width - 0.5 - cam.cx) / cam.fx
+        half_h = max(cam.cy + 0.5, cam.height - 0.5 - cam.cy) / cam.fy
+        worst = max(worst, float(np.sqrt(1 + half_w**2 + half_h**2)))
+    return 1.5 * height * worst
+
+
+def views_of_points(
+    points: ArrayLike,
+    images: pd.DataFrame,
+    cameras,
+    *,
+    raycaster: RayCaster | None = None,
+    convention: str = "zyx-body",
+    max_range_m: float | None = None,
+    tolerance_m: float = 0.02,
+) -> pd.DataFrame:
+    """Every (point, image) pair where the image sees the point; :data:`VIEW_COLUMNS`.
+
+    Parameters
+    ----------
+    points : (m, 3) float, world coordinates
+    raycaster : RayCaster, optional
+        The mesh for the occlusion test; without it no occlusion is tested.
+    tolerance_m : float
+        How far before the point the first mesh hit may be and still count as the point.
+    """
+    pts = np.atleast_2d(np.asarray(points, dtype=float))
+    if len(images) == 0 or len(pts) == 0:
+        return pd.DataFrame(columns=VIEW_COLUMNS)
+    R, centres = camera_poses(images, cameras, convention)
+    radius = max_range_m if max_range_m is not None else default_max_range(images, cameras)
+    tree = cKDTree(centres)
+    candidates = tree.query_ball_point(pts, r=radius)
+    pid = np.concatenate([np.full(len(c), i) for i, c in enumerate(candidates)]).astype(int)
+    iid = np.concatenate([np.asarray(c, dtype=int) for c in candidates]).astype(int)
+    if pid.size == 0:
+        return pd.DataFrame(columns=VIEW_COLUMNS)
+    uv = np.full((pid.size, 2), np.nan)
+    seen = np.zeros(pid.size, dtype=bool)
+    cam_ids = images["camera_id"].to_numpy()
+    for k in np.unique(iid):  # project each image's candidate points at once
+        sel = np.flatnonzero(iid == k)
+        cam = cameras[cam_ids[k]]
+        uv_k, _, ok = project(cam, R[k], centres[k], pts[pid[sel]])
+        uv[sel], seen[sel] = uv_k, ok
+    pid, iid, uv = pid[seen], iid[seen], uv[seen]
+    dist = np.linalg.norm(pts[pid] - centres[iid], axis=1)
+    if raycaster is not None and pid.size:
+        hits = raycaster.first_hit(centres[iid], pts[pid] - centres[iid])
+        visible = ~hits.hit | (hits.t >= dist - tolerance_m)
+        pid, iid, uv, dist = pid[visible], iid[visible], uv[visible], dist[visible]
+    out = pd.DataFrame(
+        {
+            "point_id": pid,
+            "image_id": images["image_id"].to_numpy()[iid],
+            "camera_id": cam_ids[iid],
+            "u": uv[:, 0],
+            "v": uv[:, 1],
+            "distance_m": dist,
+        }
+    )
+    return out.sort_values(["point_id", "image_id"], ignore_index=True)
