@@ -108,3 +108,37 @@ def test_text_output_keeps_brackets(write):
     )
     r = run("inspect", p)
     assert r.exit_code == 0 and "depth [m]" in r.stdout
+
+
+def test_views_localise_and_check_attitude_on_the_demo(demo_survey, tmp_path):
+    import geopandas as gpd
+    import numpy as np
+
+    from reefcensus.localise import make_raycaster
+    from reefcensus.survey import load_survey
+
+    survey = load_survey(demo_survey)
+    rc = make_raycaster(survey.mesh)
+    lo, hi = survey.mesh.bounds
+    top = [(lo[0] + hi[0]) / 2, (lo[1] + hi[1]) / 2, hi[2] + 5]
+    target = rc.first_hit([top], [[0, 0, -1]]).point[0]  # a point on the reef
+    r = run("views", demo_survey, "--point", ",".join(map(str, target)), "--json")
+    assert r.exit_code == 0, r.output
+    seen = json.loads(r.stdout)
+    assert seen["views"] >= 3  # the lawnmower overlaps: several images see every point
+    rows = ["image_id,u,v,label,track_id"] + [
+        f"{v['image_id']},{v['u']},{v['v']},urchin,7" for v in seen["images"]
+    ]
+    dets = tmp_path / "dets.csv"
+    dets.write_text("\n".join(rows) + "\n")
+    out = tmp_path / "loc.gpkg"
+    r = run("localise", demo_survey, dets, "-o", out, "--json")
+    assert r.exit_code == 0, r.output
+    assert json.loads(r.stdout)["status"]["hit"] == seen["views"]
+    back = gpd.read_file(out, layer="localised")
+    assert back.crs.to_epsg() == 32755
+    err = np.hypot(back.geometry.x - target[0], back.geometry.y - target[1])
+    assert err.max() < 1e-6  # every view localises back onto the same reef point
+    r = run("check-attitude", demo_survey, dets, "--json")
+    assert r.exit_code == 0, r.output
+    assert json.loads(r.stdout)["best"] == "zyx-body"

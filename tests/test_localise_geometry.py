@@ -84,7 +84,6 @@ def test_distortion_round_trip_at_corners_and_everywhere():
 
 
 def test_undistort_beats_opencv_default_and_matches_it_when_converged():
-    cam = camera(STRONG)
     uv = np.array([[-0.5, -0.5], [639.5, 479.5], [0.0, 240.0], [320.0, 0.0]])
     xy = undistort_normalised(
         np.column_stack([(uv[:, 0] - 319.5) / 500, (uv[:, 1] - 239.5) / 500]), STRONG
@@ -380,3 +379,48 @@ def test_consistency_check_picks_the_true_convention(tmp_path):
     loc = localise_images(d, ims, cams, mesh=plane()).assign(target=d.target)
     spread = repeat_view_spread(loc, "target")
     np.testing.assert_allclose(spread[["x", "y", "z"]], targets[spread.target], atol=1e-9)
+
+
+def test_dask_run_is_identical_to_serial(tmp_path, real_data):
+    """Ray casting on two local dask workers gives exactly the serial table."""
+    from reefcensus.localise.parallel import chunks_by_image, localise_images_dask
+
+    mesh_path = real_data / "mcap_coral_colony.ply"
+    mesh = trimesh.load(mesh_path, process=False)
+    lo, hi = mesh.bounds
+    rng = np.random.default_rng(2)
+    ims = images(
+        *(
+            img(
+                f"i{k}",
+                x=rng.uniform(lo[0], hi[0]),
+                y=rng.uniform(lo[1], hi[1]),
+                z=hi[2] + 0.5,
+                heading=rng.uniform(0, 6.28),
+            )
+            for k in range(12)
+        )
+    )
+    n = 600
+    d = pd.DataFrame(
+        {
+            "detection_id": np.arange(n),
+            "image_id": rng.choice(ims.image_id, n),
+            "u": rng.uniform(0, 639, n),
+            "v": rng.uniform(0, 479, n),
+        }
+    )
+    d.loc[5, "image_id"] = "missing"
+    parts = chunks_by_image(d, 100)
+    assert sorted(np.concatenate(parts)) == list(range(n))  # every row once
+    assert all(
+        d.image_id[p].isin(d.image_id[q]).sum() == 0
+        for i, p in enumerate(parts)
+        for q in parts[i + 1 :]
+    )  # images not split
+    serial = localise_images(d, ims, {"c": camera()}, mesh=mesh)
+    parallel = localise_images_dask(
+        d, ims, {"c": camera()}, mesh_path=mesh_path, workers=2, chunk_size=100
+    )
+    pd.testing.assert_frame_equal(parallel, serial)
+    assert (serial.status == "hit").sum() > 50 and serial.status[5] == "no_pose"

@@ -219,9 +219,14 @@ def localise(
     convention: str = "zyx-body",
     raycaster: RayCaster | None = None,
     flat_seafloor: bool | None = None,
+    workers: int | None = None,
+    scheduler: str | None = None,
 ) -> pd.DataFrame:
     """Localise a detections table against a :class:`~reefcensus.survey.Survey`: mosaic rows
-    through the mosaic/DEM, image rows by ray casting (flat seafloor when there is no mesh)."""
+    through the mosaic/DEM, image rows by ray casting (flat seafloor when there is no mesh).
+
+    ``workers`` (a local dask cluster) or ``scheduler`` (a dask.distributed address) run the
+    image rows in parallel; the result is the same as the serial run."""
     source = (
         detections["source"]
         if "source" in detections
@@ -239,18 +244,34 @@ def localise(
         parts.append(localise_mosaic(detections[mosaic], survey.mosaic_path, survey.dem_path))
     if (~mosaic).any():
         flat = survey.mesh_path is None if flat_seafloor is None else flat_seafloor
-        if raycaster is None and not flat:
-            raycaster = make_raycaster(survey.mesh)
-        parts.append(
-            localise_images(
-                detections[~mosaic],
-                survey.images,
-                survey.cameras,
-                raycaster=raycaster,
-                convention=convention,
-                flat_seafloor=flat,
+        if workers is not None or scheduler is not None:
+            from reefcensus.localise.parallel import localise_images_dask
+
+            parts.append(
+                localise_images_dask(
+                    detections[~mosaic],
+                    survey.images,
+                    survey.cameras,
+                    mesh_path=survey.mesh_path,
+                    convention=convention,
+                    flat_seafloor=flat,
+                    workers=workers or 2,
+                    scheduler=scheduler,
+                )
             )
-        )
+        else:
+            if raycaster is None and not flat:
+                raycaster = make_raycaster(survey.mesh)
+            parts.append(
+                localise_images(
+                    detections[~mosaic],
+                    survey.images,
+                    survey.cameras,
+                    raycaster=raycaster,
+                    convention=convention,
+                    flat_seafloor=flat,
+                )
+            )
     out = pd.concat(parts) if parts else _frame(detections, 0)
     order = pd.Index(out["detection_id"]).get_indexer(detections["detection_id"])
     return out.iloc[order].reset_index(drop=True)

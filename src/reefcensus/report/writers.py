@@ -58,7 +58,10 @@ def to_geodataframe(df: pd.DataFrame, crs: CRS, *, x: str = "x", y: str = "y") -
             and plain[col].map(lambda v: isinstance(v, list | tuple | np.ndarray)).any()
         ):
             plain[col] = plain[col].map(lambda v: json.dumps(np.asarray(v).tolist()))
-    return gpd.GeoDataFrame(plain, geometry=gpd.points_from_xy(plain[x], plain[y]), crs=crs)
+    points = gpd.points_from_xy(plain[x], plain[y])
+    placed = np.isfinite(plain[x].to_numpy(float)) & np.isfinite(plain[y].to_numpy(float))
+    geometry = gpd.GeoSeries(np.where(placed, points, None), index=plain.index, crs=crs)
+    return gpd.GeoDataFrame(plain, geometry=geometry, crs=crs)  # unplaced rows: no geometry
 
 
 def write_geopackage(
@@ -71,6 +74,23 @@ def write_geopackage(
     # GeoPackages hold several layers, so write in place (pyogrio replaces the layer).
     gdf.to_file(path, layer=layer, driver="GPKG", engine="pyogrio")
     return path
+
+
+def write_table(df: pd.DataFrame, path: str | PathLike[str], crs: CRS, *, layer: str) -> Path:
+    """Write a table by the file's extension: ``.gpkg`` (layer in ``crs``), ``.parquet`` or
+    ``.csv``."""
+    suffix = Path(path).suffix.lower()
+    if suffix == ".gpkg":
+        return write_geopackage(df, path, layer, crs)
+    if suffix == ".parquet":
+        return write_parquet(df, path)
+    if suffix == ".csv":
+        with atomic_path(path) as tmp:
+            pd.DataFrame(df).to_csv(tmp, index=False)
+        return Path(path)
+    raise InputError(
+        path, f"unsupported output extension {suffix!r}", expected=".gpkg, .parquet or .csv"
+    )
 
 
 def write_parquet(df: pd.DataFrame, path: str | PathLike[str]) -> Path:

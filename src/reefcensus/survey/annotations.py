@@ -416,9 +416,10 @@ POINT_COLUMNS = ["image_id", "u", "v", "label"]
 
 
 def read_point_csv(path: str | PathLike[str], *, box_size_px: float | None = None) -> ReadResult:
-    """reefcensus point CSV: ``image_id, u, v, label`` [``score, timestamp, source``], pixels
-    in reefcensus' convention.  ``box_size_px`` turns each point into a square box centred on
-    it (the thesis's one-click annotation); without it boxes have zero size."""
+    """reefcensus point CSV: ``image_id, u, v, label`` [``score, timestamp, source``, any other
+    columns, kept as text], pixels in reefcensus' convention.  ``box_size_px`` turns each
+    point into a square box centred on it (the thesis's one-click annotation); without it
+    boxes have zero size."""
     rejects = Rejects(path)
     raw = read_csv_text(path)
     require_columns(raw, path, POINT_COLUMNS, "point CSV")
@@ -452,6 +453,9 @@ def read_point_csv(path: str | PathLike[str], *, box_size_px: float | None = Non
         df["source"] = raw.loc[keep, "source"].astype(str)
     df["xmin"], df["xmax"] = df["u"] - half, df["u"] + half
     df["ymin"], df["ymax"] = df["v"] - half, df["v"] + half
+    for col in raw.columns:  # extra columns (e.g. a target or track id) travel along
+        if col not in df.columns and col != "_line":
+            df[col] = raw.loc[keep, col].astype(str)
     table = detections_frame(df.reset_index(drop=True))
     return ReadResult(table, rejects.frame(), "annotations", "points", {})
 
