@@ -103,7 +103,156 @@ def bench_navigation_read() -> dict:
     }
 
 
-BENCHMARKS = [bench_pose_interpolation, bench_navigation_read]
+def _height_field(n_side: int):
+    """A 2 (n_side - 1)^2-triangle bumpy height field, 50 m x 50 m, in UTM coordinates."""
+    import trimesh
+
+    g = np.linspace(0, 50, n_side)
+    x, y = np.meshgrid(g, g)
+    z = -10 + 0.3 * np.sin(x) * np.cos(0.7 * y) + 0.05 * x
+    v = np.column_stack([x.ravel() + 332_000, y.ravel() + 8_375_000, z.ravel()])
+    idx = np.arange(n_side * n_side).reshape(n_side, n_side)
+    a, b, c, d = (
+        idx[:-1, :-1].ravel(),
+        idx[:-1, 1:].ravel(),
+        idx[1:, :-1].ravel(),
+        idx[1:, 1:].ravel(),
+    )
+    f = np.concatenate([np.column_stack([a, b, d]), np.column_stack([a, d, c])])
+    return trimesh.Trimesh(v, f, process=False)
+
+
+def bench_first_hit() -> dict:
+    """first_hit on a 2 M-triangle height field with 10^6 incoherent rays, vs calling embreex
+    directly (same scene, same rays) and vs the thesis's per-ray plane + barycentric test over
+    the triangles near the vehicle."""
+    from embreex import rtcore_scene
+    from embreex.mesh_construction import TriangleMesh
+    from scipy.spatial import cKDTree
+
+    from reefcensus.localise.raycast import _intersect, make_raycaster
+
+    mesh = _height_field(1001)  # 2 x 1000^2 = 2 M triangles
+    rng = np.random.default_rng(0)
+    n = 1_000_000
+    o = np.column_stack(
+        [rng.uniform(332_005, 332_045, n), rng.uniform(8_375_005, 8_375_045, n), np.full(n, -7.5)]
+    )
+    d = np.column_stack([rng.normal(0, 0.4, n), rng.normal(0, 0.4, n), -np.ones(n)])
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    t0 = time.perf_counter()
+    rc = make_raycaster(mesh, "embree")
+    build = time.perf_counter() - t0
+    rc.first_hit(o[:10], d[:10])  # warm-up
+    ours = best_of(lambda: rc.first_hit(o, d), repeats=3)
+    scene = rtcore_scene.EmbreeScene()
+    off = mesh.vertices.min(axis=0)
+    TriangleMesh(scene, (mesh.vertices - off).astype(np.float32), mesh.faces.astype(np.int32))
+    o32, d32 = (o - off).astype(np.float32), d.astype(np.float32)
+    # first_hit returns distances and barycentric weights, so the like-for-like direct call
+    # asks Embree for them too (output=1); the bare triangle-id call is reported beside it
+    direct = best_of(lambda: scene.run(o32, d32, output=1), repeats=3)
+    direct_ids = best_of(lambda: scene.run(o32, d32), repeats=3)
+
+    # thesis method: for each ray, the plane + barycentric test over the triangles whose
+    # centroid lies within 3 m of the ray's ground point (vectorised over those triangles)
+    tri = mesh.vertices[mesh.faces]
+    tree = cKDTree(tri.mean(axis=1)[:, :2])
+    m = 200
+
+    def thesis() -> None:
+        for k in range(m):
+            ground = o[k, :2] + d[k, :2] * (2.5 / -d[k, 2])
+            near = np.asarray(tree.query_ball_point(ground, 3.0))
+            t, b = _intersect(
+                np.repeat(o[k : k + 1], len(near), 0),
+                np.repeat(d[k : k + 1], len(near), 0),
+                tri[near],
+            )
+            inside = (b >= 0).all(axis=1) & (t > 0)
+            np.min(t[inside]) if inside.any() else None
+
+    thesis_rate = m / best_of(thesis, repeats=1)
+    return {
+        "name": "first_hit",
+        "triangles": len(mesh.faces),
+        "rays": n,
+        "scene_build_seconds": build,
+        "seconds": ours,
+        "rays_per_second": n / ours,
+        "baseline": "embreex scene.run(output=1) directly on the same float32 arrays",
+        "baseline_seconds": direct,
+        "ratio_to_direct_embree": direct / ours,
+        "direct_triangle_ids_only_seconds": direct_ids,
+        "target_ratio": 0.9,
+        "thesis_method_rays_per_second": thesis_rate,
+        "speedup_over_thesis_method": (n / ours) / thesis_rate,
+        "thesis_method": "per-ray plane + barycentric test over triangles within 3 m, numpy",
+    }
+
+
+def bench_localise_end_to_end() -> dict:
+    """10^5 raw-image detections localised against the 2 M-triangle mesh (poses, undistort,
+    rays, first hit, table), vs the ray casting alone."""
+    from reefcensus.localise.localise import image_rays, localise_images
+    from reefcensus.localise.raycast import make_raycaster
+    from reefcensus.types import Camera
+
+    mesh = _height_field(1001)
+    rc = make_raycaster(mesh, "embree")
+    rng = np.random.default_rng(1)
+    n_img, n = 2000, 100_000
+    images = pd.DataFrame(
+        {
+            "image_id": [f"i{k}" for k in range(n_img)],
+            "path": "",
+            "timestamp": 0.0,
+            "camera_id": "c",
+            "x": rng.uniform(332_005, 332_045, n_img),
+            "y": rng.uniform(8_375_005, 8_375_045, n_img),
+            "z": -8.0,
+            "roll": rng.normal(0, 0.05, n_img),
+            "pitch": rng.normal(0, 0.05, n_img),
+            "heading": rng.uniform(0, 2 * np.pi, n_img),
+            "altitude": 2.0,
+        }
+    )
+    cam = Camera(
+        camera_id="c",
+        width=1360,
+        height=1024,
+        K=[[1200, 0, 679.5], [0, 1200, 511.5], [0, 0, 1]],
+        distortion=[-0.2, 0.1, 0.001, 0.001, 0.0],
+    )
+    det = pd.DataFrame(
+        {
+            "detection_id": np.arange(n),
+            "image_id": rng.choice(images.image_id, n),
+            "u": rng.uniform(0, 1359, n),
+            "v": rng.uniform(0, 1023, n),
+        }
+    )
+    ours = best_of(lambda: localise_images(det, images, {"c": cam}, raycaster=rc), repeats=2)
+    o, d, _ = image_rays(det, images, {"c": cam})
+    cast = best_of(lambda: rc.first_hit(o, d), repeats=2)
+    return {
+        "name": "localise_end_to_end",
+        "detections": n,
+        "triangles": len(mesh.faces),
+        "seconds": ours,
+        "target_seconds": 5.0,
+        "baseline": "first_hit alone on the same rays",
+        "baseline_seconds": cast,
+        "overhead_ratio": ours / cast,
+    }
+
+
+BENCHMARKS = [
+    bench_pose_interpolation,
+    bench_navigation_read,
+    bench_first_hit,
+    bench_localise_end_to_end,
+]
 
 
 def main() -> None:

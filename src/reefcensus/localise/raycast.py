@@ -6,8 +6,9 @@ barycentric coordinates of the hit and the hit point.  Misses are reported, neve
 
 - ``embree``: Intel Embree through ``embreex``.  Embree works in float32, so the mesh is
   shifted to a local origin (its minimum corner) in float64 first: survey coordinates in UTM
-  (~1e6 m) would otherwise lose ~0.5 m.  Hit points are recomputed in float64 from the
-  barycentric coordinates, so they lie exactly on the triangle.
+  (~1e6 m) would otherwise lose ~0.5 m.  Embree's float32 distance is refined in float64
+  against the hit triangle's plane, so hit points ``o + t d`` lie on the triangle to float64
+  precision; barycentric weights are Embree's (float32, ~1e-7).
 - ``numpy``: Möller–Trumbore over all triangles in chunks; exact, dependency-free, and only
   practical for small meshes (it is the fallback when embreex is missing).
 """
@@ -54,33 +55,36 @@ class RayCaster(ABC):
         self.faces = np.asarray(mesh.faces, dtype=np.int64)
 
     @abstractmethod
-    def _first_triangle(self, origins: NDArray, directions: NDArray) -> NDArray[np.int64]:
-        """Index of the first triangle hit by each (unit) ray, -1 for none."""
+    def _cast(
+        self, origins: NDArray, directions: NDArray
+    ) -> tuple[NDArray[np.int64], NDArray, NDArray]:
+        """For unit rays: ``(triangle_id (-1 for none), t, barycentric (n, 3))``."""
 
     def first_hit(self, origins: ArrayLike, directions: ArrayLike) -> Hits:
         """First hits of rays ``origins + t * directions`` (t > 0); shapes (n, 3)."""
+        d = np.asarray(directions, dtype=float)
         o = np.atleast_2d(np.asarray(origins, dtype=float))
-        d = np.atleast_2d(np.asarray(directions, dtype=float))
+        d = np.atleast_2d(d)
         if o.shape != d.shape or o.shape[1:] != (3,):
             raise ValueError(
                 f"origins and directions must both be (n, 3), got {o.shape}, {d.shape}"
             )
-        norm = np.linalg.norm(d, axis=1, keepdims=True)
-        d = d / np.where(norm > 0, norm, np.nan)
+        norm = np.sqrt(np.einsum("ij,ij->i", d, d))
+        d = d / norm[:, None]
         n = len(o)
-        tri = np.full(n, -1, dtype=np.int64)
-        ok = np.isfinite(o).all(axis=1) & np.isfinite(d).all(axis=1)
-        if ok.any():
-            tri[ok] = self._first_triangle(o[ok], d[ok])
-        t = np.full(n, np.nan)
-        bary = np.full((n, 3), np.nan)
-        point = np.full((n, 3), np.nan)
-        h = tri >= 0
-        if h.any():
-            # exact intersection in float64 with the chosen triangle (Möller–Trumbore)
-            th, b = _intersect(o[h], d[h], self.vertices[self.faces[tri[h]]])
-            t[h], bary[h] = th, b
-            point[h] = o[h] + th[:, None] * d[h]
+        ok = np.isfinite(norm) & (norm > 0) & np.isfinite(o).all(axis=1)
+        if ok.all():
+            tri, t, bary = self._cast(o, d)
+        else:
+            tri = np.full(n, -1, dtype=np.int64)
+            t = np.full(n, np.nan)
+            bary = np.full((n, 3), np.nan)
+            if ok.any():
+                tri[ok], t[ok], bary[ok] = self._cast(o[ok], d[ok])
+        miss = tri < 0
+        t = np.where(miss, np.nan, t)
+        bary[miss] = np.nan
+        point = o + t[:, None] * d
         return Hits(t, tri, bary, point)
 
 
@@ -108,6 +112,19 @@ class NumpyRayCaster(RayCaster):
     def __init__(self, mesh: trimesh.Trimesh, *, chunk_elements: int = 4_000_000) -> None:
         super().__init__(mesh)
         self.chunk_elements = chunk_elements
+
+    def _cast(
+        self, origins: NDArray, directions: NDArray
+    ) -> tuple[NDArray[np.int64], NDArray, NDArray]:
+        tri_id = self._first_triangle(origins, directions)
+        t = np.full(len(origins), np.nan)
+        bary = np.full((len(origins), 3), np.nan)
+        h = tri_id >= 0
+        if h.any():
+            t[h], bary[h] = _intersect(
+                origins[h], directions[h], self.vertices[self.faces[tri_id[h]]]
+            )
+        return tri_id, t, bary
 
     def _first_triangle(self, origins: NDArray, directions: NDArray) -> NDArray[np.int64]:
         tri = self.vertices[self.faces]
@@ -146,6 +163,10 @@ class EmbreeRayCaster(RayCaster):
         from embreex.mesh_construction import TriangleMesh
 
         self.offset = self.vertices.min(axis=0)
+        # float64 triangle planes, to refine Embree's float32 distances: n . x = plane_d
+        tri = self.vertices[self.faces]
+        self._normals = np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0])
+        self._plane_d = np.einsum("ij,ij->i", self._normals, tri[:, 0] - self.offset)
         self._scene = rtcore_scene.EmbreeScene()
         TriangleMesh(
             self._scene,
@@ -153,10 +174,28 @@ class EmbreeRayCaster(RayCaster):
             self.faces.astype(np.int32),
         )
 
-    def _first_triangle(self, origins: NDArray, directions: NDArray) -> NDArray[np.int64]:
+    def _cast(
+        self, origins: NDArray, directions: NDArray
+    ) -> tuple[NDArray[np.int64], NDArray, NDArray]:
         o = np.ascontiguousarray(origins - self.offset, dtype=np.float32)
         d = np.ascontiguousarray(directions, dtype=np.float32)
-        return np.asarray(self._scene.run(o, d), dtype=np.int64)
+        r = self._scene.run(o, d, output=1)
+        u = r["u"].astype(float)
+        v = r["v"].astype(float)
+        # Embree: hit = (1 - u - v) v0 + u v1 + v v2; t along the unit ray (float32, ~1e-7 m)
+        bary = np.column_stack([1.0 - u - v, u, v])
+        tri = r["primID"].astype(np.int64)
+        t = r["tfar"].astype(float)
+        h = np.flatnonzero(tri >= 0)
+        if h.size:  # exact float64 distance to the hit triangle's plane
+            nrm = self._normals[tri[h]]
+            denom = np.einsum("ij,ij->i", nrm, directions[h])
+            with np.errstate(divide="ignore", invalid="ignore"):
+                exact = (
+                    self._plane_d[tri[h]] - np.einsum("ij,ij->i", nrm, origins[h] - self.offset)
+                ) / denom
+            t[h] = np.where(np.isfinite(exact) & (np.abs(exact - t[h]) < 1e-3), exact, t[h])
+        return tri, t, bary
 
 
 def embree_available() -> bool:
