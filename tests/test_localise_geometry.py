@@ -424,3 +424,43 @@ def test_dask_run_is_identical_to_serial(tmp_path, real_data):
     )
     pd.testing.assert_frame_equal(parallel, serial)
     assert (serial.status == "hit").sum() > 50 and serial.status[5] == "no_pose"
+
+
+def test_pixel_reprojection_error_and_view_counts():
+    from reefcensus.localise.views import pixel_reprojection_errors, view_counts
+
+    rng = np.random.default_rng(4)
+    targets = np.column_stack([rng.uniform(-2, 2, 5), rng.uniform(-2, 2, 5), np.zeros(5)])
+    ims = images(
+        *(
+            img(
+                f"i{k}",
+                x=rng.uniform(-1, 1),
+                y=rng.uniform(-1, 1),
+                z=2.5,
+                heading=rng.uniform(0, 6.28),
+            )
+            for k in range(10)
+        )
+    )
+    cams = {"c": camera()}
+    views = views_of_points(targets, ims, cams)
+    counts = view_counts(views)
+    assert (
+        counts["per_point"]["n_views"].sum() == len(views) == counts["per_image"]["n_points"].sum()
+    )
+    d = pd.DataFrame(
+        {
+            "detection_id": np.arange(len(views)),
+            "image_id": views.image_id,
+            "u": views.u,
+            "v": views.v,
+            "target": views.point_id,
+        }
+    )
+    d.loc[0, "u"] += 3.0  # one detection clicked 3 px off
+    loc = localise_images(d, ims, cams, mesh=plane())
+    err = pixel_reprojection_errors(d, loc, ims, cams, group="target")
+    assert err.error_px[0] > 1.0
+    same_target = err.target == err.target[0]
+    assert err.error_px[~same_target].max() < 1e-6  # untouched targets reproject exactly

@@ -193,18 +193,19 @@ def localise(
     except ReefcensusError as exc:
         _fail(exc)
     counts = loc["status"].value_counts().to_dict()
+    status = {k: int(counts.get(k, 0)) for k in ("hit", "miss", "no_pose", "outside")}
     result = {
         "detections": len(table),
         "output": str(output),
         "convention": convention,
-        "status": {k: int(counts.get(k, 0)) for k in ("hit", "miss", "no_pose", "outside")},
+        "status": status,
     }
     _emit(
         result,
         as_json,
         [
             f"{len(table)} detections -> {output}: "
-            + ", ".join(f"{k} {v}" for k, v in result["status"].items())
+            + ", ".join(f"{k} {v}" for k, v in status.items())
         ],
     )
 

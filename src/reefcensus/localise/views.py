@@ -91,3 +91,48 @@ def views_of_points(
         }
     )
     return out.sort_values(["point_id", "image_id"], ignore_index=True)
+
+
+def view_counts(views: pd.DataFrame) -> dict[str, pd.DataFrame]:
+    """Thesis Table 4.2 style counts: views per point and points per image."""
+    per_point = views.groupby("point_id").size().rename("n_views").reset_index()
+    per_image = views.groupby("image_id").size().rename("n_points").reset_index()
+    return {"per_point": per_point, "per_image": per_image}
+
+
+def pixel_reprojection_errors(
+    detections: pd.DataFrame,
+    localised: pd.DataFrame,
+    images: pd.DataFrame,
+    cameras,
+    *,
+    group: str,
+    convention: str = "zyx-body",
+) -> pd.DataFrame:
+    """Reproject each target's centroid (mean of its localised hits) into every image where
+    it was detected; the pixel distance to the detection is the reprojection error.
+
+    Returns one row per detection: ``detection_id, group, image_id, u, v, u_proj, v_proj,
+    error_px`` (NaN where the target has no hit or the image no pose)."""
+    loc = localised.set_index("detection_id")
+    hits = loc[loc["status"] == "hit"]
+    g = detections.set_index("detection_id")[group]
+    centroids = hits[["x", "y", "z"]].groupby(g.reindex(hits.index)).mean()
+    R, centres = camera_poses(images, cameras, convention)
+    index = pd.Index(images["image_id"])
+    out = detections[["detection_id", group, "image_id", "u", "v"]].copy()
+    out["u_proj"] = np.nan
+    out["v_proj"] = np.nan
+    pos = index.get_indexer(out["image_id"])
+    for k in np.unique(pos[pos >= 0]):
+        rows = np.flatnonzero(pos == k)
+        keys = out[group].to_numpy()[rows]
+        have = np.isin(keys, centroids.index)
+        if not have.any():
+            continue
+        cam = cameras[images["camera_id"].iloc[k]]
+        uv, _, _ = project(cam, R[k], centres[k], centroids.loc[keys[have]].to_numpy())
+        out.iloc[rows[have], out.columns.get_loc("u_proj")] = uv[:, 0]
+        out.iloc[rows[have], out.columns.get_loc("v_proj")] = uv[:, 1]
+    out["error_px"] = np.hypot(out["u"] - out["u_proj"], out["v"] - out["v_proj"])
+    return out
