@@ -142,3 +142,18 @@ def test_views_localise_and_check_attitude_on_the_demo(demo_survey, tmp_path):
     r = run("check-attitude", demo_survey, dets, "--json")
     assert r.exit_code == 0, r.output
     assert json.loads(r.stdout)["best"] == "zyx-body"
+
+
+def test_simulate_detections(tmp_path):
+    import pandas as pd
+
+    r = run("simulate", "detections", "--preset", "lobster", "--seed", "3", "-o", tmp_path,
+            "--json")
+    assert r.exit_code == 0, r.output
+    out = json.loads(r.stdout)
+    det = pd.read_csv(out["outputs"]["detections"])
+    assert len(det) == out["detections"] and out["individuals"] > 0 and out["images"] > 1000
+    again = tmp_path / "again"
+    run("simulate", "detections", "--preset", "lobster", "--seed", "3", "-o", again)
+    assert (again / "detections.csv").read_bytes() == (tmp_path / "detections.csv").read_bytes()
+    assert run("simulate", "detections", "--preset", "nope").exit_code == 2

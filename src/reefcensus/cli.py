@@ -269,6 +269,45 @@ def check_attitude(
     _emit(result, as_json, [f"best: {result['best']}", *lines])
 
 
+simulate_app = typer.Typer(no_args_is_help=True, help="Simulated surveys with known truth.")
+app.add_typer(simulate_app, name="simulate")
+
+
+@simulate_app.command("detections")
+def simulate_detections(
+    preset: Annotated[str, typer.Option(help="table5.1, fig5.12 or lobster")] = "lobster",
+    seed: Annotated[int, typer.Option(help="random seed")] = 0,
+    output: Annotated[Path, typer.Option("-o", "--output", help="output folder")] = Path(
+        "simulated-detections"
+    ),
+    as_json: JsonFlag = False,
+) -> None:
+    """Point-process survey (thesis 5.6): detections with truth, tracks and footprints."""
+    from reefcensus.simulate.pointprocess import (
+        PRESETS,
+        simulate_point_process,
+        write_point_process,
+    )
+
+    if preset not in PRESETS:
+        _fail(ReefcensusError(f"unknown preset {preset!r}; choose one of {sorted(PRESETS)}"))
+    sim = simulate_point_process(preset, seed=seed)
+    paths = write_point_process(sim, output)
+    summary = sim.summary()
+    result = {
+        k: summary[k] for k in ("detections", "individuals", "images", "false_positives", "seed")
+    }
+    result["outputs"] = paths
+    _emit(
+        result,
+        as_json,
+        [
+            f"{result['detections']} detections of {result['individuals']} "
+            f"individuals in {result['images']} images -> {output}"
+        ],
+    )
+
+
 @app.command()
 def demo(
     out_dir: Annotated[Path, typer.Argument(help="folder for the demo survey and outputs")] = Path(
