@@ -141,6 +141,16 @@ CASES = {
         ),
         ["c.json", "fx, fy > 0"],
     ),
+    "opencv-yaml-non-numeric": (
+        lambda t: cal(
+            t,
+            "c.yaml",
+            "%YAML:1.0\n---\nimage_width: 10\nimage_height: 10\n"
+            "camera_matrix: !!opencv-matrix\n   rows: 3\n   cols: 3\n   dt: d\n"
+            "   data: [ x, 0., 1., 0., 1., 1., 0., 0., 1. ]\n",
+        ),
+        ["c.yaml", "OpenCV"],
+    ),
     "acfr-calib-incomplete": (
         lambda t: cal(t, "s.calib", " ".join(["1"] * 26)),
         ["s.calib", "26 numbers", "27 numbers per camera"],

@@ -147,8 +147,9 @@ def test_views_localise_and_check_attitude_on_the_demo(demo_survey, tmp_path):
 def test_simulate_detections(tmp_path):
     import pandas as pd
 
-    r = run("simulate", "detections", "--preset", "lobster", "--seed", "3", "-o", tmp_path,
-            "--json")
+    r = run(
+        "simulate", "detections", "--preset", "lobster", "--seed", "3", "-o", tmp_path, "--json"
+    )
     assert r.exit_code == 0, r.output
     out = json.loads(r.stdout)
     det = pd.read_csv(out["outputs"]["detections"])

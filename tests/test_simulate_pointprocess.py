@@ -24,8 +24,14 @@ def test_borders_reflect_and_absorb():
     times = np.arange(50.0)
     walk = random_walk(np.full((500, 2), 0.5), times, 0.5, rng, region=(1.0, 1.0))
     assert np.nanmin(walk) >= 0 and np.nanmax(walk) <= 1
-    gone = random_walk(np.full((500, 2), 0.5), times, 0.5, np.random.default_rng(1),
-                       region=(1.0, 1.0), border="absorb")
+    gone = random_walk(
+        np.full((500, 2), 0.5),
+        times,
+        0.5,
+        np.random.default_rng(1),
+        region=(1.0, 1.0),
+        border="absorb",
+    )
     dead = np.isnan(gone[:, :, 0])
     assert dead[-1].mean() > 0.9
     assert (np.diff(dead.astype(int), axis=0) >= 0).all()  # once absorbed, gone for good
@@ -34,8 +40,12 @@ def test_borders_reflect_and_absorb():
 def test_detections_lie_in_their_footprints():
     s = simulate_point_process("lobster", seed=3)
     m = s.detections.merge(s.footprints, on="image_id", suffixes=("", "_img"))
-    inside = (m.x >= m.xmin - 0.3) & (m.x <= m.xmax + 0.3) & (m.y >= m.ymin - 0.3) & (
-        m.y <= m.ymax + 0.3)  # localisation noise is 0.05 m
+    inside = (
+        (m.x >= m.xmin - 0.3)
+        & (m.x <= m.xmax + 0.3)
+        & (m.y >= m.ymin - 0.3)
+        & (m.y <= m.ymax + 0.3)
+    )  # localisation noise is 0.05 m
     assert inside.all()
     fp = m[m.is_false_positive]
     assert ((fp.x >= fp.xmin) & (fp.x <= fp.xmax)).all()
@@ -43,8 +53,9 @@ def test_detections_lie_in_their_footprints():
 
 
 def test_observation_model_rates():
-    s = simulate_point_process("lobster", seed=4, p_detect=0.5, false_positives_per_image=0.2,
-                               localisation_noise_m=0.0)
+    s = simulate_point_process(
+        "lobster", seed=4, p_detect=0.5, false_positives_per_image=0.2, localisation_noise_m=0.0
+    )
     det = s.detections
     fp = det.is_false_positive
     assert fp.sum() / len(s.footprints) == pytest.approx(0.2, abs=0.05)
@@ -85,14 +96,18 @@ def test_table51_exact():
     assert d.timestamp.tolist() == [0, 1, 2, 3, 5, 6]
     assert d[["x", "y"]].to_numpy().tolist()[0] == [0.800, 0.752]
     assert d[["x", "y"]].to_numpy().tolist()[5] == [3.843, 0.006]
-    assert d.groupby("individual_id").detection_id.apply(list).tolist() == [[0, 1], [2, 3],
-                                                                            [4, 5]]
+    assert d.groupby("individual_id").detection_id.apply(list).tolist() == [[0, 1], [2, 3], [4, 5]]
 
 
 def test_start_positions_from_a_density_raster():
     raster = np.zeros((4, 4))
     raster[0, 3] = 1.0  # only the top-right cell
-    s = simulate_point_process("fig5.12", seed=2, n_individuals=200,
-                               start_density=(raster, (0, 0, 4, 4)), sigma2_m2_per_s=0.0)
+    s = simulate_point_process(
+        "fig5.12",
+        seed=2,
+        n_individuals=200,
+        start_density=(raster, (0, 0, 4, 4)),
+        sigma2_m2_per_s=0.0,
+    )
     first = s.tracks[s.tracks.timestamp == 0]
     assert first.x.between(3, 4).all() and first.y.between(3, 4).all()

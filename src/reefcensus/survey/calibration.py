@@ -86,28 +86,35 @@ def read_opencv_calibration(path: str | PathLike[str], camera_id: str | None = N
     ):
         import cv2
 
-        fs = cv2.FileStorage(str(path), cv2.FILE_STORAGE_READ)
-        if not fs.isOpened():
-            raise InputError(path, "OpenCV cannot parse this file", expected="OpenCV YAML/XML")
-        data = {}
-        for key in (
-            "camera_matrix",
-            "distortion_coefficients",
-            "image_width",
-            "image_height",
-            "image_size",
-        ):
-            node = fs.getNode(key)
-            if node.empty():
-                continue
-            if node.isMap() or (node.isSeq() and key != "image_size"):
-                mat = node.mat()
-                data[key] = mat if mat is not None else None
-            elif node.isSeq():
-                data[key] = [node.at(i).real() for i in range(node.size())]
-            else:
-                data[key] = node.real()
-        fs.release()
+        try:
+            fs = cv2.FileStorage(str(path), cv2.FILE_STORAGE_READ)
+            if not fs.isOpened():
+                raise InputError(path, "OpenCV cannot parse this file", expected="OpenCV YAML/XML")
+            data = {}
+            for key in (
+                "camera_matrix",
+                "distortion_coefficients",
+                "image_width",
+                "image_height",
+                "image_size",
+            ):
+                node = fs.getNode(key)
+                if node.empty():
+                    continue
+                if node.isMap() or (node.isSeq() and key != "image_size"):
+                    mat = node.mat()
+                    data[key] = mat if mat is not None else None
+                elif node.isSeq():
+                    data[key] = [node.at(i).real() for i in range(node.size())]
+                else:
+                    data[key] = node.real()
+            fs.release()
+        except cv2.error as exc:
+            raise InputError(
+                path,
+                f"OpenCV cannot read this calibration: {exc.err}",
+                expected="OpenCV YAML/XML with numeric matrices",
+            ) from None
     else:
         try:
             if path.suffix.lower() == ".json":
