@@ -17,10 +17,16 @@ def real_data() -> Path:
 
 
 @pytest.fixture(scope="session")
-def demo_survey(tmp_path_factory) -> Path:
-    from reefcensus.simulate.demo import write_demo_survey
+def world(tmp_path_factory) -> dict:
+    """A small rendered survey (the ``tiny`` preset), shared by the tests that only read it."""
+    from reefcensus.simulate.world import simulate_world
 
-    return write_demo_survey(tmp_path_factory.mktemp("demo"), seed=0)
+    return simulate_world(tmp_path_factory.mktemp("world"), "tiny", seed=0, show_progress=False)
+
+
+@pytest.fixture(scope="session")
+def demo_survey(world) -> Path:
+    return Path(world["outputs"]["survey"])
 
 
 @pytest.fixture

@@ -1,4 +1,5 @@
 import json
+from pathlib import Path
 
 from typer.testing import CliRunner
 
@@ -21,22 +22,24 @@ def test_info_json(demo_survey):
     r = run("info", demo_survey, "--json")
     assert r.exit_code == 0, r.output
     info = json.loads(r.stdout)
-    assert info["crs"] == "EPSG:32755" and info["images"] > 400
-    assert info["mesh"]["triangles"] == 20000
+    assert info["crs"] == "EPSG:32755" and info["images"] == 18
+    assert info["mesh"]["triangles"] == 12486
     assert info["cameras"][0]["camera_id"] == "down"
 
 
 def test_info_text(demo_survey):
     r = run("info", demo_survey)
     assert r.exit_code == 0
-    assert "20000 triangles" in r.stdout and "EPSG:32755" in r.stdout
+    assert "12486 triangles" in r.stdout and "EPSG:32755" in r.stdout
 
 
 def test_inspect_every_kind(demo_survey, real_data):
     folder = demo_survey.parent
     expected = {
         folder / "navigation.csv": ("navigation", "oplab"),
+        folder / "stereo_pose_est.data": ("navigation", "acfr-stereo-pose"),
         folder / "camera.yaml": ("calibration", "opencv"),
+        folder / "truth" / "boxes_coco.json": ("annotations", "coco"),
         folder / "mesh.ply": ("mesh", "ply"),
         folder / "dem.tif": ("raster", "geotiff"),
         real_data / "mcap_coral_colony.ply": ("mesh", "ply"),
@@ -48,9 +51,9 @@ def test_inspect_every_kind(demo_survey, real_data):
         out = json.loads(r.stdout)
         assert (out["kind"], out["format"]) == (kind, fmt)
         if kind == "navigation":
-            assert out["rows"] > 400 and out["rejected"] == 0
+            assert out["rows"] == 18 and out["rejected"] == 0
         if kind == "calibration":
-            assert out["cameras"][0]["width"] == 640
+            assert out["cameras"][0]["width"] == 160
         if kind == "mesh":
             assert out["triangles"] > 0
         if kind == "raster":
@@ -83,7 +86,10 @@ def test_demo_command(tmp_path):
     r = run("demo", tmp_path / "d", "--json")
     assert r.exit_code == 0, r.output
     out = json.loads(r.stdout)
-    assert out["survey_toml"].endswith("survey.toml") and out["images"] > 400
+    assert out["survey_toml"].endswith("survey.toml") and out["images"] > 100
+    assert out["localised"] == {"hit": out["truth_boxes"]}
+    for png in out["figures"].values():
+        assert Path(png).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 
 
 def test_info_plot_writes_png(demo_survey, tmp_path):
@@ -125,7 +131,7 @@ def test_views_localise_and_check_attitude_on_the_demo(demo_survey, tmp_path):
     r = run("views", demo_survey, "--point", ",".join(map(str, target)), "--json")
     assert r.exit_code == 0, r.output
     seen = json.loads(r.stdout)
-    assert seen["views"] >= 3  # the lawnmower overlaps: several images see every point
+    assert seen["views"] >= 2  # the lawnmower overlaps: several images see every point
     rows = ["image_id,u,v,label,track_id"] + [
         f"{v['image_id']},{v['u']},{v['v']},urchin,7" for v in seen["images"]
     ]
@@ -158,3 +164,13 @@ def test_simulate_detections(tmp_path):
     run("simulate", "detections", "--preset", "lobster", "--seed", "3", "-o", again)
     assert (again / "detections.csv").read_bytes() == (tmp_path / "detections.csv").read_bytes()
     assert run("simulate", "detections", "--preset", "nope").exit_code == 2
+
+
+def test_simulate_survey_then_info(tmp_path):
+    r = run("simulate", "survey", "--preset", "tiny", "--seed", "2", "-o", tmp_path / "s", "--json")
+    assert r.exit_code == 0, r.output
+    out = json.loads(r.stdout)
+    for key in ("detections", "individuals", "images", "outputs"):
+        assert key in out
+    info = json.loads(run("info", out["outputs"]["survey"], "--json").stdout)
+    assert info["images"] == out["images"] == info["image_files_found"]

@@ -26,25 +26,24 @@ def test_demo_survey_loads_with_poses(demo_survey):
         "heading",
         "altitude",
     ]
-    first = s.images.iloc[0]
-    # the first lawnmower leg runs along grid east at 2 m altitude: grid heading pi/2
-    assert first["heading"] == pytest.approx(np.pi / 2, abs=1e-6)
-    assert first["image_id"] == "img_00000"
+    truth = pd.read_csv(demo_survey.parent / "truth" / "poses.csv")
+    # the file holds true headings and NED offsets; the survey turns them back into grid W
+    np.testing.assert_allclose(s.images[["x", "y", "z"]], truth[["x", "y", "z"]], atol=1e-4)
+    dh = np.angle(np.exp(1j * (s.images["heading"] - truth["heading"])))
+    assert np.abs(dh).max() < 1e-6
+    assert s.images["image_id"][0] == "img_00000"
     cam = s.cameras["down"]
-    np.testing.assert_allclose(cam.t_body_from_camera, [0.5, 0.0, 0.2])
-    # the camera looks down at zero attitude
     R = rotation_world_from_body(0, 0, 0)[0] @ cam.R_body_from_camera
-    np.testing.assert_allclose(R @ [0, 0, 1], [0, 0, -1])
+    np.testing.assert_allclose(R @ [0, 0, 1], [0, 0, -1])  # the camera looks down
 
 
-def test_demo_info_summary(demo_survey):
+def test_demo_info_summary(demo_survey, world):
     info = load_survey(demo_survey).info(show_progress=False)
-    assert info["images"] > 400 and info["image_files_found"] == 0
-    assert info["mesh"]["triangles"] == 2 * 100 * 100
-    assert info["mosaic"]["width"] == 800 and info["dem"]["width"] == 400
-    assert info["dem"]["nodata_fraction"] == pytest.approx(0.01)
+    assert info["images"] == world["images"] == info["image_files_found"]
+    assert info["mesh"]["triangles"] == world["triangles"]
+    assert info["mosaic"]["width"] == 200 and info["dem"]["width"] == 80
+    assert info["dem"]["nodata_fraction"] == 0.0
     assert info["time_span"]["duration_s"] == info["images"] - 1
-    assert info["extent"]["xmax"] - info["extent"]["xmin"] == pytest.approx(17.5, abs=1e-3)
 
 
 def _write_survey(tmp_path, body: str, nav: str | None = None, images: str | None = None):

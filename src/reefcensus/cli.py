@@ -308,6 +308,33 @@ def simulate_detections(
     )
 
 
+@simulate_app.command("survey")
+def simulate_survey(
+    preset: Annotated[str, typer.Option(help="demo, full or tiny")] = "demo",
+    seed: Annotated[int, typer.Option(help="random seed")] = 0,
+    output: Annotated[Path, typer.Option("-o", "--output", help="output folder")] = Path(
+        "simulated-survey"
+    ),
+    as_json: JsonFlag = False,
+) -> None:
+    """Render a synthetic reef survey (images, navigation, calibration, mesh, mosaic, DEM and
+    truth) that `reefcensus info` and every reader accept."""
+    from reefcensus.simulate.world import PRESETS, simulate_world
+
+    if preset not in PRESETS:
+        _fail(ReefcensusError(f"unknown preset {preset!r}; choose one of {sorted(PRESETS)}"))
+    result = simulate_world(output, preset, seed=seed)
+    _emit(
+        result,
+        as_json,
+        [
+            f"{result['images']} images of {result['urchins']} urchins and {result['lobsters']} "
+            f"lobsters ({result['detections']} visible in frames) -> {output}",
+            f"survey: {result['outputs']['survey']}",
+        ],
+    )
+
+
 @app.command()
 def demo(
     out_dir: Annotated[Path, typer.Argument(help="folder for the demo survey and outputs")] = Path(
@@ -316,25 +343,62 @@ def demo(
     seed: Annotated[int, typer.Option(help="random seed of the synthetic survey")] = 0,
     as_json: JsonFlag = False,
 ) -> None:
-    """Write the embedded synthetic survey and summarise it (the full pipeline comes later)."""
-    from reefcensus.report.figures import plot_survey_overview
-    from reefcensus.simulate.demo import write_demo_survey
-    from reefcensus.survey import load_survey
+    """Render the embedded synthetic survey, summarise it, localise its true targets and draw
+    the figures (the full pipeline grows with the stages)."""
+    import pandas as pd
 
-    toml = write_demo_survey(out_dir / "survey", seed=seed)
-    err.print(f"demo survey written to {toml.parent}", highlight=False)
+    from reefcensus.localise import localise as run_localise
+    from reefcensus.report.figures import (
+        plot_survey_overview,
+        write_frame_with_boxes,
+        write_raster_preview,
+    )
+    from reefcensus.report.writers import write_table
+    from reefcensus.simulate.world import simulate_world
+    from reefcensus.survey import load_survey, read_annotations
+
+    sim = simulate_world(out_dir / "survey", "demo", seed=seed)
+    toml = Path(sim["outputs"]["survey"])
+    err.print(f"demo survey rendered into {toml.parent}", highlight=False)
     try:
-        loaded = load_survey(toml)
-        result = loaded.info()
+        survey = load_survey(toml)
+        result = survey.info()
+        truth = read_annotations(toml.parent / "truth" / "boxes_coco.json").table
+        loc = run_localise(truth, survey)
+        write_table(loc, out_dir / "localised.gpkg", survey.crs, layer="localised")
     except ReefcensusError as exc:
         _fail(exc)
-    result["survey_toml"] = str(toml)
-    result["plot"] = str(plot_survey_overview(loaded, out_dir / "survey_overview.png"))
-    _emit(
-        result,
-        as_json,
-        [f"reefcensus info {toml}", "", *_survey_lines(result), f"figure: {result['plot']}"],
+    assert survey.mosaic_path is not None  # the demo always has one
+    busiest = truth["image_id"].value_counts().index[0]
+    frame = survey.images.set_index("image_id").loc[busiest, "path"]
+    figures = {
+        "overview": str(plot_survey_overview(survey, out_dir / "survey_overview.png")),
+        "mosaic": str(write_raster_preview(survey.mosaic_path, out_dir / "mosaic.png")),
+        "frame": str(
+            write_frame_with_boxes(
+                toml.parent / frame,
+                truth[truth["image_id"] == busiest],
+                out_dir / "frame_with_truth.png",
+            )
+        ),
+    }
+    status = pd.Series(loc["status"]).value_counts().to_dict()
+    result.update(
+        survey_toml=str(toml),
+        figures=figures,
+        truth_boxes=len(truth),
+        localised={k: int(v) for k, v in status.items()},
     )
+    lines = [
+        f"reefcensus info {toml}",
+        "",
+        *_survey_lines(result),
+        "",
+        f"{len(truth)} true boxes localised: "
+        + ", ".join(f"{k} {v}" for k, v in result["localised"].items()),
+        *(f"figure: {p}" for p in figures.values()),
+    ]
+    _emit(result, as_json, lines)
 
 
 def main() -> None:

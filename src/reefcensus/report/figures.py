@@ -61,3 +61,52 @@ def plot_survey_overview(survey, path: str | PathLike[str], *, max_pixels: int =
     fig.savefig(path)
     plt.close(fig)
     return path
+
+
+def write_raster_preview(
+    raster_path: str | PathLike[str], path: str | PathLike[str], *, max_pixels: int = 1000
+) -> Path:
+    """A PNG preview of an RGB GeoTIFF (read decimated, never whole)."""
+    import cv2
+
+    with open_raster(raster_path) as ds:
+        scale = max(1.0, max(ds.width, ds.height) / max_pixels)
+        shape = (int(ds.height / scale), int(ds.width / scale))
+        data = ds.read([1, 2, 3], out_shape=(3, *shape), resampling=Resampling.average)
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    cv2.imwrite(str(path), np.moveaxis(data, 0, -1)[..., ::-1])
+    return path
+
+
+def write_frame_with_boxes(
+    image_path: str | PathLike[str], boxes, path: str | PathLike[str], *, scale: int = 2
+) -> Path:
+    """A raw frame with boxes drawn: ``boxes`` rows have ``xmin, ymin, xmax, ymax, label``
+    (reefcensus pixel convention)."""
+    import cv2
+
+    img = cv2.imread(str(image_path))
+    if img is None:
+        raise FileNotFoundError(image_path)
+    img = cv2.resize(img, None, fx=scale, fy=scale, interpolation=cv2.INTER_LINEAR)
+    colours = {"urchin": (255, 255, 0), "lobster": (0, 220, 255)}
+    for b in boxes.itertuples(index=False):
+        p0 = (int((b.xmin + 0.5) * scale), int((b.ymin + 0.5) * scale))
+        p1 = (int((b.xmax + 0.5) * scale), int((b.ymax + 0.5) * scale))
+        colour = colours.get(b.label, (255, 255, 255))
+        cv2.rectangle(img, p0, p1, colour, 1)
+        cv2.putText(
+            img,
+            str(b.label),
+            (p0[0], max(10, p0[1] - 3)),
+            cv2.FONT_HERSHEY_SIMPLEX,
+            0.35,
+            colour,
+            1,
+            cv2.LINE_AA,
+        )
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    cv2.imwrite(str(path), img)
+    return path

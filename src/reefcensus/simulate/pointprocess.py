@@ -249,16 +249,18 @@ def simulate_point_process(
         border=cfg.border,
     )
     fx, fy = cfg.footprint_x_m / 2, cfg.footprint_y_m / 2
-    rows = []
+    records: list[tuple] = []
     for k, im in enumerate(path.itertuples(index=False)):
         pos = walk[k]
         inside = (np.abs(pos[:, 0] - im.x) <= fx) & (np.abs(pos[:, 1] - im.y) <= fy)
         seen = np.flatnonzero(inside & (rng.uniform(size=n) < cfg.p_detect))
         noise = rng.normal(0, cfg.localisation_noise_m, size=(len(seen), 2))
         for j, e in zip(seen, noise, strict=True):
-            rows.append((im.timestamp, pos[j, 0] + e[0], pos[j, 1] + e[1], im.image_id, j, False))
+            records.append(
+                (im.timestamp, pos[j, 0] + e[0], pos[j, 1] + e[1], im.image_id, j, False)
+            )
         for _ in range(rng.poisson(cfg.false_positives_per_image)):
-            rows.append(
+            records.append(
                 (
                     im.timestamp,
                     im.x + rng.uniform(-fx, fx),
@@ -269,7 +271,7 @@ def simulate_point_process(
                 )
             )
     det = pd.DataFrame(
-        rows, columns=["timestamp", "x", "y", "image_id", "individual_id", "is_false_positive"]
+        records, columns=["timestamp", "x", "y", "image_id", "individual_id", "is_false_positive"]
     )
     det.insert(0, "detection_id", np.arange(len(det), dtype=np.int64))
     det.insert(5, "label", "individual")

@@ -127,9 +127,12 @@ def make_terrain(cfg: WorldConfig, rng: np.random.Generator) -> Terrain:
     x = (np.arange(n) + 0.5) * res
     y = cfg.size_m - (np.arange(n) + 0.5) * res
     gx, gy = np.meshgrid(x, y)
-    z = sum(
-        a * _noise((n, n), s / res, rng)
-        for a, s in ((1.0, 4.0), (0.5, 2.0), (0.25, 1.0), (0.12, 0.5))
+    z = np.sum(
+        [
+            a * _noise((n, n), s / res, rng)
+            for a, s in ((1.0, 4.0), (0.5, 2.0), (0.25, 1.0), (0.12, 0.5))
+        ],
+        axis=0,
     )
     z = z / (z.max() - z.min()) * cfg.relief_m * 0.6 - 12.0  # seafloor about 12 m deep
     area = cfg.size_m**2 / 100.0
@@ -366,16 +369,19 @@ def survey_path(cfg: WorldConfig, t: Terrain, rng: np.random.Generator) -> pd.Da
 
 
 def make_camera(cfg: WorldConfig) -> Camera:
+    K = np.array(
+        [
+            [cfg.focal_px, 0.0, (cfg.image_width - 1) / 2],
+            [0.0, cfg.focal_px, (cfg.image_height - 1) / 2],
+            [0.0, 0.0, 1.0],
+        ]
+    )
     return Camera(
         camera_id="down",
         width=cfg.image_width,
         height=cfg.image_height,
-        K=[
-            [cfg.focal_px, 0, (cfg.image_width - 1) / 2],
-            [0, cfg.focal_px, (cfg.image_height - 1) / 2],
-            [0, 0, 1],
-        ],
-        distortion=cfg.distortion,
+        K=K,
+        distortion=np.array(cfg.distortion, dtype=float),
     )
 
 
@@ -567,6 +573,10 @@ def simulate_world(
                 }
             )
     pd.DataFrame(qrows).to_csv(out / "truth" / "quadrat_counts.csv", index=False)
+    pd.DataFrame(
+        [(x0 + a, y0 + b, x0 + c, y0 + d, z) for a, b, c, d, z in terrain.slabs],
+        columns=["xmin", "ymin", "xmax", "ymax", "z"],
+    ).to_csv(out / "truth" / "ledges.csv", index=False, float_format="%.6f")
     truth_poses = images.copy()
     truth_poses.to_csv(out / "truth" / "poses.csv", index=False, float_format="%.6f")
 

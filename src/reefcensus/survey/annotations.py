@@ -136,8 +136,19 @@ def read_coco(path: str | PathLike[str]) -> ReadResult:
             rejects.add(None, f"{where}.bbox", f"bbox has negative or non-finite size: {bbox!r}")
             continue
         im = images[ann["image_id"]]
+        known = {
+            "id",
+            "image_id",
+            "category_id",
+            "bbox",
+            "score",
+            "area",
+            "iscrowd",
+            "segmentation",
+        }
         rows.append(
             {
+                **{key: v for key, v in ann.items() if key not in known},  # e.g. individual_id
                 "annotation_id": ann.get("id", k),
                 "image_id": Path(im["file_name"]).stem,
                 "image_file": im["file_name"],
@@ -151,24 +162,21 @@ def read_coco(path: str | PathLike[str]) -> ReadResult:
                 "image_height": im.get("height"),
             }
         )
-    table = detections_frame(
-        pd.DataFrame(
-            rows,
-            columns=[
-                "annotation_id",
-                "image_id",
-                "image_file",
-                "label",
-                "score",
-                "xmin",
-                "ymin",
-                "xmax",
-                "ymax",
-                "image_width",
-                "image_height",
-            ],
-        )
-    )
+    base = [
+        "annotation_id",
+        "image_id",
+        "image_file",
+        "label",
+        "score",
+        "xmin",
+        "ymin",
+        "xmax",
+        "ymax",
+        "image_width",
+        "image_height",
+    ]
+    extra = sorted({key for r in rows for key in r} - set(base))
+    table = detections_frame(pd.DataFrame(rows, columns=base + extra))
     return ReadResult(
         table,
         rejects.frame(),
@@ -468,7 +476,12 @@ def sniff_annotation_format(path: str | PathLike[str]) -> str | None:
     except (OSError, UnicodeDecodeError):
         return None
     if path.suffix.lower() == ".json":
-        return "coco" if '"annotations"' in head and '"images"' in head else None
+        try:
+            with open(path, encoding="utf-8-sig") as fh:
+                data = json.load(fh)
+        except (OSError, UnicodeDecodeError, json.JSONDecodeError):
+            return "coco" if '"annotations"' in head else None  # let the reader say what's wrong
+        return "coco" if isinstance(data, dict) and {"images", "annotations"} <= set(data) else None
     first = next((ln for ln in head.splitlines() if ln.strip()), "")
     cols = {c.strip() for c in first.split(",")}
     if first.startswith("#") and ("Track-id" in first or "Detection" in first):
