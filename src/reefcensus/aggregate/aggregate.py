@@ -1,0 +1,373 @@
+"""Repeat detections -> individuals: the aggregators behind one interface.
+
+``aggregate(localised, method=...)`` takes the localised table (``detection_id, timestamp,
+x, y [, z], label, image_id, status``) and returns an :class:`AggregationResult`.  Methods
+(registry :data:`AGGREGATORS`):
+
+- ``unique``: each detection is an individual (mosaic detections of stationary targets);
+- ``stationary``: raw-image detections of stationary targets: detections within
+  ``radius_m`` of each other (single linkage) are one individual;
+- ``dbscan``: scikit-learn DBSCAN on positions; noise points kept as single individuals or
+  dropped (``keep_noise``, recorded in the result);
+- ``mht``: the thesis's multiple hypothesis tracker (:mod:`.mht`);
+- ``exact``: the exact MAP association and Murty's k-best hypotheses (:mod:`.exact`).
+
+Detections that cannot be aggregated (status other than ``hit``, no position, no time for
+the trackers) go to ``rejected`` with the reason; nothing is dropped silently.  Each label is
+aggregated on its own; the trackers split each label's detections into independent groups
+(connected components of the gated links) and solve each alone.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import pandas as pd
+from shapely.geometry import LineString
+
+from reefcensus.aggregate.exact import chains, k_best, map_successors
+from reefcensus.aggregate.links import gated_links, groups
+from reefcensus.aggregate.mht import track_group
+from reefcensus.aggregate.motion import RandomWalkModel
+from reefcensus.errors import InputError
+
+INDIVIDUAL_COLUMNS = [
+    "individual_id",
+    "method",
+    "label",
+    "x",
+    "y",
+    "z",
+    "n_detections",
+    "t_first",
+    "t_last",
+    "detection_ids",
+    "track",
+]
+HYPOTHESIS_COLUMNS = ["label", "group", "hypothesis_id", "rank", "score", "abundance", "tracks"]
+
+
+@dataclass
+class AggregationResult:
+    """Individuals, each detection's individual, ranked hypotheses per group, and rejects."""
+
+    individuals: pd.DataFrame
+    assignments: pd.DataFrame  # detection_id, individual_id
+    hypotheses: pd.DataFrame
+    rejected: pd.DataFrame  # detection_id, reason
+    meta: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def abundance(self) -> int:
+        return len(self.individuals)
+
+    def summary(self) -> dict[str, Any]:
+        h = self.hypotheses
+        return {
+            "method": self.meta.get("method"),
+            "abundance": self.abundance,
+            "detections": len(self.assignments),
+            "rejected": len(self.rejected),
+            "groups": int(h["group"].nunique()) if len(h) else 0,
+            "hypotheses": len(h),
+            "tracks": self.meta.get("tracks"),
+            **{k: v for k, v in self.meta.items() if k not in ("method", "tracks")},
+        }
+
+
+def _usable(localised: pd.DataFrame, need_time: bool) -> tuple[pd.DataFrame, pd.DataFrame]:
+    for col in ("detection_id", "x", "y"):
+        if col not in localised:
+            raise InputError(
+                None,
+                f"localised table lacks column {col!r}",
+                expected="detection_id, timestamp, x, y [, z], label, status",
+            )
+    df = localised.copy()
+    if "label" not in df:
+        df["label"] = "target"
+    reason = pd.Series("", index=df.index, dtype=object)
+    if "status" in df:
+        bad = df["status"] != "hit"
+        reason[bad] = "status " + df.loc[bad, "status"].astype(str)
+    nopos = ~(np.isfinite(df["x"].astype(float)) & np.isfinite(df["y"].astype(float)))
+    reason[(reason == "") & nopos] = "no position"
+    if need_time:
+        if "timestamp" not in df:
+            raise InputError(
+                None, "the trackers need a timestamp column", expected="timestamp (s) per detection"
+            )
+        notime = ~np.isfinite(df["timestamp"].astype(float))
+        reason[(reason == "") & notime] = "no timestamp"
+    rejected = pd.DataFrame(
+        {"detection_id": df.loc[reason != "", "detection_id"], "reason": reason[reason != ""]}
+    ).reset_index(drop=True)
+    return df[reason == ""].reset_index(drop=True), rejected
+
+
+def _individuals(
+    df: pd.DataFrame, members: list[np.ndarray], method: str, start_id: int
+) -> pd.DataFrame:
+    rows = []
+    has_t = "timestamp" in df
+    has_z = "z" in df
+    for k, idx in enumerate(members):
+        g = df.iloc[idx]
+        if has_t:
+            g = g.sort_values("timestamp", kind="stable")
+        xy = g[["x", "y"]].to_numpy(float)
+        rows.append(
+            {
+                "individual_id": start_id + k,
+                "method": method,
+                "label": g["label"].iloc[0],
+                "x": float(xy[:, 0].mean()),
+                "y": float(xy[:, 1].mean()),
+                "z": float(g["z"].astype(float).mean()) if has_z else np.nan,
+                "n_detections": len(g),
+                "t_first": float(g["timestamp"].min()) if has_t else np.nan,
+                "t_last": float(g["timestamp"].max()) if has_t else np.nan,
+                "detection_ids": g["detection_id"].tolist(),
+                "track": LineString(xy) if len(xy) > 1 else None,
+            }
+        )
+    return pd.DataFrame(rows, columns=INDIVIDUAL_COLUMNS)
+
+
+def _finish(
+    df, rejected, per_label: list[tuple[list[np.ndarray], pd.DataFrame]], method, meta
+) -> AggregationResult:
+    individuals, hyps = [], []
+    next_id = 0
+    for members, h in per_label:
+        ind = _individuals(df, members, method, next_id)
+        next_id += len(ind)
+        individuals.append(ind)
+        hyps.append(h)
+    ind = (
+        pd.concat(individuals, ignore_index=True)
+        if individuals
+        else pd.DataFrame(columns=INDIVIDUAL_COLUMNS)
+    )
+    assign = (
+        ind[["individual_id", "detection_ids"]]
+        .explode("detection_ids")
+        .rename(columns={"detection_ids": "detection_id"})[["detection_id", "individual_id"]]
+    )
+    hyp = pd.concat(hyps, ignore_index=True) if hyps else pd.DataFrame(columns=HYPOTHESIS_COLUMNS)
+    return AggregationResult(
+        ind, assign.reset_index(drop=True), hyp, rejected, {"method": method, **meta}
+    )
+
+
+def _by_label(df: pd.DataFrame) -> list[tuple[str, np.ndarray]]:
+    return [
+        (str(lab), np.flatnonzero((df["label"] == lab).to_numpy()))
+        for lab in sorted(df["label"].astype(str).unique())
+    ]
+
+
+# --------------------------------------------------------------------------- clustering
+def aggregate_unique(localised: pd.DataFrame) -> AggregationResult:
+    df, rejected = _usable(localised, need_time=False)
+    members = [np.array([i]) for i in range(len(df))]
+    return _finish(
+        df, rejected, [(members, pd.DataFrame(columns=HYPOTHESIS_COLUMNS))], "unique", {}
+    )
+
+
+def aggregate_dbscan(
+    localised: pd.DataFrame, *, eps_m: float = 0.3, min_samples: int = 2, keep_noise: bool = True
+) -> AggregationResult:
+    """One individual per DBSCAN cluster (centroid); noise kept as singletons or dropped."""
+    from sklearn.cluster import DBSCAN
+
+    df, rejected = _usable(localised, need_time=False)
+    per_label = []
+    dropped = []
+    for _, idx in _by_label(df):
+        lab = DBSCAN(eps=eps_m, min_samples=min_samples).fit_predict(
+            df.iloc[idx][["x", "y"]].to_numpy(float)
+        )
+        members = [idx[lab == c] for c in np.unique(lab[lab >= 0])]
+        noise = idx[lab < 0]
+        if keep_noise:
+            members += [np.array([i]) for i in noise]
+        else:
+            dropped.extend(noise.tolist())
+        per_label.append((members, pd.DataFrame(columns=HYPOTHESIS_COLUMNS)))
+    if dropped:
+        rejected = pd.concat(
+            [
+                rejected,
+                pd.DataFrame(
+                    {
+                        "detection_id": df["detection_id"].iloc[dropped].to_numpy(),
+                        "reason": "dbscan noise (keep_noise=False)",
+                    }
+                ),
+            ],
+            ignore_index=True,
+        )
+    return _finish(
+        df,
+        rejected,
+        per_label,
+        "dbscan",
+        {
+            "eps_m": eps_m,
+            "min_samples": min_samples,
+            "keep_noise": keep_noise,
+            "noise_points": len(dropped) if not keep_noise else None,
+        },
+    )
+
+
+def aggregate_stationary(localised: pd.DataFrame, *, radius_m: float = 0.15) -> AggregationResult:
+    """Repeat views of stationary targets: single-linkage clusters within ``radius_m``
+    (default: about an urchin's radius)."""
+    result = aggregate_dbscan(localised, eps_m=radius_m, min_samples=1, keep_noise=True)
+    result.individuals["method"] = "stationary"
+    result.meta = {"method": "stationary", "radius_m": radius_m}
+    return result
+
+
+# --------------------------------------------------------------------------- trackers
+def _hyp_rows(label, group, scored, det_ids) -> list[dict]:
+    return [
+        {
+            "label": label,
+            "group": int(group),
+            "hypothesis_id": f"{label}:{group}:{r}",
+            "rank": r,
+            "score": s,
+            "abundance": len(tr),
+            "tracks": json.dumps([[int(det_ids[d]) for d in t] for t in tr]),
+        }
+        for r, (s, tr) in enumerate(scored)
+    ]
+
+
+def _tracker(
+    localised: pd.DataFrame, model, solve: Callable, method: str, meta: dict
+) -> AggregationResult:
+    df, rejected = _usable(localised, need_time=True)
+    per_label = []
+    n_tracks = 0
+    for label, idx in _by_label(df):
+        sub = df.iloc[idx].reset_index(drop=True)
+        links = gated_links(sub, model)
+        grp = groups(len(sub), links)
+        members, rows = [], []
+        for g in np.unique(grp):
+            local = np.flatnonzero(grp == g)
+            pos = -np.ones(len(sub), dtype=np.int64)
+            pos[local] = np.arange(len(local))
+            sel = pos[links.src] >= 0
+            tracks_g, scored, n_t = solve(
+                sub["timestamp"].to_numpy(float)[local],
+                pos[links.src[sel]],
+                pos[links.dst[sel]],
+                links.ds[sel],
+                links.new_track_score,
+                g,
+            )
+            n_tracks += n_t
+            members += [idx[local[np.array(t)]] for t in tracks_g]
+            rows += _hyp_rows(label, g, scored, sub["detection_id"].to_numpy()[local])
+        per_label.append((members, pd.DataFrame(rows, columns=HYPOTHESIS_COLUMNS)))
+    return _finish(
+        df,
+        rejected,
+        per_label,
+        method,
+        {**meta, "tracks": n_tracks, "new_track_score": model.new_track_score},
+    )
+
+
+def aggregate_mht(
+    localised: pd.DataFrame,
+    *,
+    model: RandomWalkModel | None = None,
+    n_scan: int | None = 5,
+    max_tracks: int = 5000,
+    max_hypotheses: int = 200_000,
+    max_track_length: int | None = None,
+) -> AggregationResult:
+    """The thesis MHT; the best hypothesis of each group gives the individuals."""
+    model = model or RandomWalkModel()
+
+    def solve(times, src, dst, ds, s_new, g):
+        tracks, scored = track_group(
+            times,
+            src,
+            dst,
+            ds,
+            s_new,
+            n_scan=n_scan,
+            max_tracks=max_tracks,
+            max_hypotheses=max_hypotheses,
+            max_track_length=max_track_length,
+            group=g,
+        )
+        best = [list(tracks[i].detections) for i in scored[0][1]]
+        return best, [(s, [list(tracks[i].detections) for i in h]) for s, h in scored], len(tracks)
+
+    return _tracker(
+        localised, model, solve, "mht", {"n_scan": n_scan, "max_track_length": max_track_length}
+    )
+
+
+def aggregate_exact(
+    localised: pd.DataFrame,
+    *,
+    model: RandomWalkModel | None = None,
+    k: int = 10,
+    k_best_max_group: int = 60,
+) -> AggregationResult:
+    """Exact MAP association per group; Murty's ``k`` best hypotheses for groups of up to
+    ``k_best_max_group`` detections (larger groups report the MAP only)."""
+    model = model or RandomWalkModel()
+
+    def solve(times, src, dst, ds, s_new, g):
+        n = len(times)
+        w = ds - s_new
+        succ = map_successors(n, src, dst, w)
+        best = chains(succ)
+        if k > 1 and n <= k_best_max_group:
+            scored = [(n * s_new + tot, chains(sc)) for tot, sc in k_best(n, src, dst, w, k)]
+        else:
+            total = float(
+                sum(w[(src == j) & (dst == succ[j])].sum() for j in range(n) if succ[j] >= 0)
+            )
+            scored = [(n * s_new + total, best)]
+        return best, scored, len(best)
+
+    return _tracker(localised, model, solve, "exact", {"k": k})
+
+
+AGGREGATORS: dict[str, Callable[..., AggregationResult]] = {
+    "unique": aggregate_unique,
+    "stationary": aggregate_stationary,
+    "dbscan": aggregate_dbscan,
+    "mht": aggregate_mht,
+    "exact": aggregate_exact,
+}
+
+
+def aggregate(localised: pd.DataFrame, method: str = "exact", **options) -> AggregationResult:
+    """Aggregate localised detections with a named method (:data:`AGGREGATORS`)."""
+    try:
+        fn = AGGREGATORS[method]
+    except KeyError:
+        raise InputError(
+            None,
+            f"unknown aggregation method {method!r}",
+            field="method",
+            expected=f"one of {sorted(AGGREGATORS)}",
+        ) from None
+    return fn(localised, **options)

@@ -1,0 +1,130 @@
+import json
+
+import numpy as np
+import pandas as pd
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from reefcensus.aggregate import RandomWalkModel, UniformSpeedModel, aggregate
+from reefcensus.aggregate.exact import chains, k_best, map_successors
+from reefcensus.aggregate.links import gated_links
+from reefcensus.aggregate.mht import TooManyHypotheses, track_group
+from reefcensus.aggregate.motion import sigma_from_speed_quantile
+from reefcensus.simulate.pointprocess import simulate_point_process, table51_detections
+
+T51 = RandomWalkModel(sigma2_m2_per_s=0.1, footprint_area_m2=1.0, density_per_m2=0.6)
+
+
+def test_sigma_from_speed_quantile():
+    s = sigma_from_speed_quantile(0.19, 0.95)
+    assert s == pytest.approx(0.097, abs=5e-4)
+    assert s**2 == pytest.approx(0.0094, abs=5e-5)
+
+
+def test_link_score_by_hand():
+    # D0 -> D1 of Table 5.1: dt 1 s, displacement (0.157, 0.071), sigma^2 0.1, V 1
+    ds, ok = T51.link(1.0, 0.157, 0.071)
+    d2 = (0.157**2 + 0.071**2) / 0.1
+    assert ok and ds == pytest.approx(np.log(1 / (2 * np.pi)) - 0.5 * np.log(0.01) - d2 / 2)
+    assert T51.new_track_score == pytest.approx(np.log(0.6))
+    _, ok = T51.link(1.0, 2.5, 0.0)  # beyond the 2 m gate
+    assert not ok
+    _, ok = UniformSpeedModel(max_speed_m_per_s=0.2).link([1.0, 1.0], [0.15, 0.3], [0.0, 0.0])
+    assert ok.tolist() == [True, False]
+
+
+def test_table51_mht_reproduces_the_thesis():
+    d = table51_detections()
+    r = aggregate(d, "mht", model=T51, n_scan=None)
+    assert r.meta["tracks"] == 13 and len(r.hypotheses) == 19
+    best = json.loads(r.hypotheses["tracks"].iloc[0])
+    assert sorted(best) == [[0, 1], [2, 3], [4, 5]]
+    assert r.abundance == 3
+    assert r.hypotheses["score"].is_monotonic_decreasing
+    # tracks of at most two detections: the 16 hypotheses the thesis reports
+    r16 = aggregate(d, "mht", model=T51, n_scan=None, max_track_length=2)
+    assert len(r16.hypotheses) == 16 and r16.abundance == 3
+
+
+def test_table51_exact_and_k_best_agree_with_mht():
+    d = table51_detections()
+    mht = aggregate(d, "mht", model=T51, n_scan=None)
+    exact = aggregate(d, "exact", model=T51, k=19)
+    np.testing.assert_allclose(exact.hypotheses["score"], mht.hypotheses["score"])
+    assert exact.hypotheses["abundance"].tolist() == mht.hypotheses["abundance"].tolist()
+    pd.testing.assert_frame_equal(
+        exact.individuals[["x", "y", "n_detections"]], mht.individuals[["x", "y", "n_detections"]])
+
+
+@settings(max_examples=40, deadline=None)
+@given(st.integers(2, 7), st.integers(0, 10_000))
+def test_murty_k_best_equals_mis_enumeration(n, seed):
+    rng = np.random.default_rng(seed)
+    det = pd.DataFrame({"detection_id": np.arange(n), "timestamp": np.sort(rng.choice(8, n)),
+                        "x": rng.uniform(0, 1.5, n), "y": rng.uniform(0, 1.5, n)})
+    model = RandomWalkModel(sigma2_m2_per_s=0.2, footprint_area_m2=1.0, density_per_m2=0.5)
+    links = gated_links(det, model)
+    tracks, scored = track_group(det.timestamp.to_numpy(float), links.src, links.dst, links.ds,
+                                 model.new_track_score, n_scan=None)
+    best_k = k_best(n, links.src, links.dst, links.w, len(scored) + 5)
+    murty = sorted((n * model.new_track_score + s for s, _ in best_k), reverse=True)
+    mis = [s for s, _ in scored]
+    assert len(murty) == len(mis)  # every partition exactly once
+    np.testing.assert_allclose(murty, mis, atol=1e-9)
+    succ = map_successors(n, links.src, links.dst, links.w)
+    assert sorted(map(sorted, chains(succ))) == sorted(
+        sorted(list(tracks[i].detections)) for i in scored[0][1]) or np.isclose(
+        scored[0][0], scored[1][0])  # ties may pick either
+
+
+def test_groups_are_solved_apart():
+    d = table51_detections()
+    far = d.assign(detection_id=d.detection_id + 10, x=d.x + 100.0)
+    r = aggregate(pd.concat([d, far], ignore_index=True), "exact", model=T51, k=3)
+    assert r.abundance == 6
+    assert r.hypotheses.groupby("group").size().tolist() == [3, 3]
+
+
+def test_rejected_rows_keep_their_reason():
+    d = table51_detections()
+    d["status"] = ["hit", "miss", "hit", "hit", "no_pose", "hit"]
+    d.loc[2, "x"] = np.nan
+    r = aggregate(d, "exact", model=T51)
+    assert dict(zip(r.rejected.detection_id, r.rejected.reason, strict=True)) == {
+        1: "status miss", 2: "no position", 4: "status no_pose"}
+    assert sorted(r.assignments.detection_id) == [0, 3, 5]
+
+
+def test_dbscan_and_stationary():
+    pts = pd.DataFrame({"detection_id": range(7), "label": "urchin",
+                        "x": [0, 0.05, 0.02, 5, 5.04, 9, 20], "y": [0, 0.02, 0.04, 5, 5, 9, 20]})
+    r = aggregate(pts, "dbscan", eps_m=0.1, min_samples=2)
+    assert r.abundance == 4 and r.meta["keep_noise"] is True
+    assert sorted(r.individuals.n_detections) == [1, 1, 2, 3]
+    dropped = aggregate(pts, "dbscan", eps_m=0.1, min_samples=2, keep_noise=False)
+    assert dropped.abundance == 2 and len(dropped.rejected) == 2
+    assert set(dropped.rejected.reason) == {"dbscan noise (keep_noise=False)"}
+    st_ = aggregate(pts, "stationary", radius_m=0.1)
+    assert st_.abundance == 4 and (st_.individuals.method == "stationary").all()
+    assert aggregate(pts, "unique").abundance == 7
+
+
+def test_caps_give_a_clear_error():
+    s = simulate_point_process("fig5.12", seed=1, n_individuals=12, p_detect=1.0)
+    loose = RandomWalkModel(sigma2_m2_per_s=0.5, footprint_area_m2=1.0, density_per_m2=0.5,
+                            gate_d2=100, gate_max_distance_m=5)
+    with pytest.raises(TooManyHypotheses, match="group .* max_tracks=50.*method='exact'"):
+        aggregate(s.detections, "mht", model=loose, max_tracks=50)
+
+
+def test_lobster_survey_exact_and_mht_finish_and_count_sensibly():
+    s = simulate_point_process("lobster", seed=5)
+    model = RandomWalkModel()  # the lobster defaults: sigma^2 0.0094, V 1.6 x 1.3, 0.03 m^-2
+    exact = aggregate(s.detections, "exact", model=model)
+    seen = s.detections.loc[~s.detections.is_false_positive, "individual_id"].nunique()
+    assert len(s.detections) > 100
+    assert exact.abundance < len(s.detections)  # repeat detections are merged
+    assert seen * 0.7 <= exact.abundance <= seen * 2.5 + 5
+    mht = aggregate(s.detections, "mht", model=model, n_scan=5)  # no manual split needed
+    assert mht.abundance == pytest.approx(exact.abundance, rel=0.2)
