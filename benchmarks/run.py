@@ -247,7 +247,58 @@ def bench_localise_end_to_end() -> dict:
     }
 
 
+def _walkers(n_detections: int, rng: np.random.Generator) -> pd.DataFrame:
+    """Synthetic localised detections: individuals 4 m apart on a grid, each seen 5 times
+    on a random walk (sigma^2 = 0.0094 m^2/s) at 10 s intervals."""
+    n_ind = n_detections // 5
+    side = int(np.ceil(np.sqrt(n_ind)))
+    gx, gy = np.meshgrid(np.arange(side) * 4.0, np.arange(side) * 4.0)
+    start = np.column_stack([gx.ravel(), gy.ravel()])[:n_ind]
+    t = np.arange(5) * 10.0
+    steps = rng.normal(0, np.sqrt(0.0094 * 10), (n_ind, 5, 2))
+    steps[:, 0] = 0
+    pos = start[:, None, :] + np.cumsum(steps, axis=1)
+    return pd.DataFrame(
+        {
+            "detection_id": np.arange(n_ind * 5),
+            "timestamp": np.tile(t, n_ind) + np.repeat(rng.uniform(0, 5, n_ind), 5),
+            "x": pos[:, :, 0].ravel(),
+            "y": pos[:, :, 1].ravel(),
+            "label": "lobster",
+            "status": "hit",
+        }
+    )
+
+
+def bench_aggregate() -> dict:
+    """Exact MAP association on 171, 10^4 and 10^5 detections; the thesis MHT (N-scan 5,
+    automatic grouping) on the lobster preset; against DBSCAN on the same detections."""
+    from reefcensus.aggregate import RandomWalkModel, aggregate
+    from reefcensus.simulate.pointprocess import simulate_point_process
+
+    model = RandomWalkModel()
+    rng = np.random.default_rng(0)
+    lob = simulate_point_process("lobster", seed=0, density_per_m2=0.045).detections
+    out = {"name": "aggregate", "lobster_preset_detections": len(lob)}
+    out["mht_lobster_seconds"] = best_of(lambda: aggregate(lob, "mht", model=model), 1)
+    out["exact_lobster_seconds"] = best_of(lambda: aggregate(lob, "exact", model=model), 3)
+    for n in (171, 10_000, 100_000):
+        det = _walkers(n, rng)
+        secs = best_of(lambda det=det: aggregate(det, "exact", model=model, k=1), 1)
+        base = best_of(lambda det=det: aggregate(det, "dbscan", eps_m=1.0, min_samples=1), 1)
+        res = aggregate(det, "exact", model=model, k=1)
+        out[f"exact_{n}_seconds"] = secs
+        out[f"dbscan_{n}_seconds"] = base
+        out[f"exact_{n}_abundance"] = res.abundance
+        out[f"exact_{n}_true_abundance"] = n // 5
+    out["baseline"] = "DBSCAN (scikit-learn) on the same detections"
+    out["exact_100000_ratio_to_dbscan"] = out["exact_100000_seconds"] / out["dbscan_100000_seconds"]
+    out["target_exact_100000_seconds"] = 10.0
+    return out
+
+
 BENCHMARKS = [
+    bench_aggregate,
     bench_pose_interpolation,
     bench_navigation_read,
     bench_first_hit,

@@ -174,3 +174,32 @@ def test_simulate_survey_then_info(tmp_path):
         assert key in out
     info = json.loads(run("info", out["outputs"]["survey"], "--json").stdout)
     assert info["images"] == out["images"] == info["image_files_found"]
+
+
+def test_aggregate_preset_table51():
+    r = run("aggregate", "--preset", "table5.1", "--method", "mht", "--n-scan", "0", "--json")
+    assert r.exit_code == 0, r.output
+    out = json.loads(r.stdout)
+    assert (out["tracks"], out["hypotheses"], out["abundance"]) == (13, 19, 3)
+    assert sorted(out["best"]["tracks"]) == [[0, 1], [2, 3], [4, 5]]
+
+
+def test_aggregate_a_localised_table(tmp_path):
+    import geopandas as gpd
+    import pandas as pd
+
+    from reefcensus.simulate.pointprocess import simulate_point_process
+
+    det = simulate_point_process("lobster", seed=2).detections
+    det.assign(status="hit").to_csv(tmp_path / "loc.csv", index=False)
+    r = run("aggregate", tmp_path / "loc.csv", "--method", "exact", "-o", tmp_path / "ind.gpkg",
+            "--plot", tmp_path / "h.png", "--json")
+    assert r.exit_code == 0, r.output
+    out = json.loads(r.stdout)
+    ind = gpd.read_file(tmp_path / "ind.gpkg", layer="individuals")
+    assert len(ind) == out["abundance"]
+    assign = pd.read_csv(tmp_path / "ind_assignments.csv")
+    assert sorted(assign.detection_id) == sorted(det.detection_id)  # every detection placed
+    assert (tmp_path / "h.png").read_bytes()[:4] == b"\x89PNG"
+    bad = run("aggregate", tmp_path / "loc.csv", "--method", "kmeans")
+    assert bad.exit_code == 2 and "unknown aggregation method" in bad.stderr

@@ -269,6 +269,144 @@ def check_attitude(
     _emit(result, as_json, [f"best: {result['best']}", *lines])
 
 
+def _read_table(path: Path):
+    import geopandas as gpd
+    import pandas as pd
+
+    suffix = path.suffix.lower()
+    if not path.exists():
+        raise ReefcensusError(f"{path}: file not found")
+    if suffix == ".parquet":
+        return pd.read_parquet(path)
+    if suffix == ".csv":
+        return pd.read_csv(path)
+    if suffix == ".gpkg":
+        import pyogrio
+
+        layers = [name for name, _ in pyogrio.list_layers(path)]
+        layer = "localised" if "localised" in layers else layers[0]
+        return pd.DataFrame(gpd.read_file(path, layer=layer).drop(columns="geometry"))
+    raise ReefcensusError(f"{path}: expected a .gpkg, .parquet or .csv localised table")
+
+
+@app.command()
+def aggregate(
+    localised: Annotated[
+        Path | None, typer.Argument(help="localised table (.gpkg, .parquet, .csv); or use --preset")
+    ] = None,
+    method: Annotated[str, typer.Option(help="exact, mht, dbscan, stationary or unique")] = (
+        "exact"
+    ),
+    preset: Annotated[
+        str | None, typer.Option(help="simulated detections instead: table5.1, fig5.12 or lobster")
+    ] = None,
+    seed: Annotated[int, typer.Option(help="seed of the --preset simulation")] = 0,
+    sigma2: Annotated[float | None, typer.Option(help="random-walk variance, m^2/s")] = None,
+    density: Annotated[float | None, typer.Option(help="expected density, m^-2")] = None,
+    footprint_area: Annotated[float | None, typer.Option(help="image footprint V, m^2")] = None,
+    gate_d2: Annotated[float, typer.Option(help="Mahalanobis gate (chi-square)")] = 9.21,
+    gate_distance: Annotated[float, typer.Option(help="maximum link length, m")] = 2.0,
+    n_scan: Annotated[int, typer.Option(help="MHT N-scan pruning depth (0: none)")] = 5,
+    max_track_length: Annotated[int | None, typer.Option(help="MHT: longest track")] = None,
+    k: Annotated[int, typer.Option(help="exact: number of best hypotheses per group")] = 10,
+    eps: Annotated[float, typer.Option(help="dbscan eps / stationary radius, m")] = 0.3,
+    min_samples: Annotated[int, typer.Option(help="dbscan min_samples")] = 2,
+    drop_noise: Annotated[bool, typer.Option(help="dbscan: drop noise points")] = False,
+    output: Annotated[
+        Path | None, typer.Option("-o", "--output", help="individuals .gpkg (+ CSVs beside it)")
+    ] = None,
+    plot: Annotated[Path | None, typer.Option(help="hypothesis score vs abundance (PNG)")] = None,
+    as_json: JsonFlag = False,
+) -> None:
+    """Repeat detections -> individuals, with ranked hypotheses and abundance."""
+    from reefcensus.aggregate import RandomWalkModel
+    from reefcensus.aggregate import aggregate as run_aggregate
+
+    defaults = {"sigma2_m2_per_s": 0.0094, "footprint_area_m2": 1.6 * 1.3, "density_per_m2": 0.03}
+    try:
+        if preset is not None:
+            from reefcensus.simulate.pointprocess import (
+                PRESETS,
+                simulate_point_process,
+                table51_detections,
+            )
+
+            if preset not in PRESETS:
+                raise ReefcensusError(f"unknown preset {preset!r}; choose one of {sorted(PRESETS)}")
+            cfg = PRESETS[preset]
+            sim = simulate_point_process(preset, seed=seed)
+            table = table51_detections() if preset == "table5.1" else sim.detections
+            defaults = {
+                "sigma2_m2_per_s": cfg.sigma2_m2_per_s,
+                "footprint_area_m2": cfg.footprint_x_m * cfg.footprint_y_m,
+                "density_per_m2": sim.summary()["individuals"] / (cfg.region_x_m * cfg.region_y_m),
+            }
+        elif localised is not None:
+            table = _read_table(localised)
+        else:
+            raise ReefcensusError("give a localised table or --preset")
+        model = RandomWalkModel(
+            sigma2_m2_per_s=sigma2 if sigma2 is not None else defaults["sigma2_m2_per_s"],
+            footprint_area_m2=footprint_area
+            if footprint_area is not None
+            else defaults["footprint_area_m2"],
+            density_per_m2=density if density is not None else defaults["density_per_m2"],
+            gate_d2=gate_d2,
+            gate_max_distance_m=gate_distance,
+        )
+        options: dict = {
+            "exact": {"model": model, "k": k},
+            "mht": {"model": model, "n_scan": n_scan or None, "max_track_length": max_track_length},
+            "dbscan": {"eps_m": eps, "min_samples": min_samples, "keep_noise": not drop_noise},
+            "stationary": {"radius_m": eps},
+            "unique": {},
+        }.get(method, {})
+        result = run_aggregate(table, method, **options)
+    except ReefcensusError as exc:
+        _fail(exc)
+    summary = result.summary()
+    h = result.hypotheses
+    best = None
+    if len(h):
+        tops = h[h["rank"] == 0]
+        best = {
+            "score": float(tops["score"].sum()),
+            "abundance": int(tops["abundance"].sum()),
+            "tracks": [t for js in tops["tracks"] for t in json.loads(js)],
+        }
+    out = {**summary, "best": best}
+    if output is not None:
+        from reefcensus.report.writers import write_geopackage
+
+        crs = None
+        if localised is not None and localised.suffix.lower() == ".gpkg":
+            import pyogrio
+
+            crs = pyogrio.read_info(localised)["crs"]
+        from reefcensus.survey.crs import local_crs, parse_crs
+
+        crs_obj = parse_crs(crs) if crs else local_crs(0.0, 0.0)
+        ind = result.individuals.drop(columns="track")
+        write_geopackage(ind, output, "individuals", crs_obj)
+        result.hypotheses.to_csv(output.with_name(output.stem + "_hypotheses.csv"), index=False)
+        result.assignments.to_csv(output.with_name(output.stem + "_assignments.csv"), index=False)
+        result.rejected.to_csv(output.with_name(output.stem + "_rejected.csv"), index=False)
+        out["outputs"] = {"individuals": str(output)}
+    if plot is not None and len(h):
+        from reefcensus.report.figures import plot_hypotheses
+
+        out["plot"] = str(plot_hypotheses(h, plot))
+    _emit(
+        out,
+        as_json,
+        [
+            f"{summary['method']}: {summary['abundance']} individuals from {summary['detections']} "
+            f"detections ({summary['rejected']} rejected), {summary['groups']} groups, "
+            f"{summary['hypotheses']} hypotheses"
+        ],
+    )
+
+
 simulate_app = typer.Typer(no_args_is_help=True, help="Simulated surveys with known truth.")
 app.add_typer(simulate_app, name="simulate")
 

@@ -27,7 +27,6 @@ from typing import Any
 
 import numpy as np
 import pandas as pd
-from shapely.geometry import LineString
 
 from reefcensus.aggregate.exact import chains, k_best, map_successors
 from reefcensus.aggregate.links import gated_links, groups
@@ -112,30 +111,45 @@ def _usable(localised: pd.DataFrame, need_time: bool) -> tuple[pd.DataFrame, pd.
 def _individuals(
     df: pd.DataFrame, members: list[np.ndarray], method: str, start_id: int
 ) -> pd.DataFrame:
-    rows = []
+    """One row per member list (row indices into ``df``), vectorised over all of them."""
+    import shapely
+
+    if not members:
+        return pd.DataFrame(columns=INDIVIDUAL_COLUMNS)
+    rows = np.concatenate(members)
+    owner = np.repeat(np.arange(len(members)), [len(m) for m in members])
     has_t = "timestamp" in df
-    has_z = "z" in df
-    for k, idx in enumerate(members):
-        g = df.iloc[idx]
-        if has_t:
-            g = g.sort_values("timestamp", kind="stable")
-        xy = g[["x", "y"]].to_numpy(float)
-        rows.append(
-            {
-                "individual_id": start_id + k,
-                "method": method,
-                "label": g["label"].iloc[0],
-                "x": float(xy[:, 0].mean()),
-                "y": float(xy[:, 1].mean()),
-                "z": float(g["z"].astype(float).mean()) if has_z else np.nan,
-                "n_detections": len(g),
-                "t_first": float(g["timestamp"].min()) if has_t else np.nan,
-                "t_last": float(g["timestamp"].max()) if has_t else np.nan,
-                "detection_ids": g["detection_id"].tolist(),
-                "track": LineString(xy) if len(xy) > 1 else None,
-            }
-        )
-    return pd.DataFrame(rows, columns=INDIVIDUAL_COLUMNS)
+    t = df["timestamp"].to_numpy(float)[rows] if has_t else np.zeros(len(rows))
+    order = np.lexsort((t, owner))  # by individual, then time
+    rows, owner, t = rows[order], owner[order], t[order]
+    x, y = df["x"].to_numpy(float)[rows], df["y"].to_numpy(float)[rows]
+    counts = np.bincount(owner, minlength=len(members))
+    starts = np.concatenate([[0], np.cumsum(counts)[:-1]])
+    mean = lambda v: np.bincount(owner, weights=v, minlength=len(members)) / counts  # noqa: E731
+    z = mean(df["z"].to_numpy(float)[rows]) if "z" in df else np.full(len(members), np.nan)
+    ids = df["detection_id"].to_numpy()[rows]
+    long = counts[owner] > 1
+    tracks = np.full(len(members), None, dtype=object)
+    if long.any():
+        dense = np.unique(owner[long], return_inverse=True)[1]  # shapely wants 0..k-1
+        lines = shapely.linestrings(np.column_stack([x[long], y[long]]), indices=dense)
+        tracks[np.flatnonzero(counts > 1)] = lines
+    return pd.DataFrame(
+        {
+            "individual_id": start_id + np.arange(len(members)),
+            "method": method,
+            "label": df["label"].to_numpy()[rows[starts]],
+            "x": mean(x),
+            "y": mean(y),
+            "z": z,
+            "n_detections": counts,
+            "t_first": t[starts] if has_t else np.nan,
+            "t_last": t[starts + counts - 1] if has_t else np.nan,
+            "detection_ids": [a.tolist() for a in np.split(ids, starts[1:])],
+            "track": tracks,
+        },
+        columns=INDIVIDUAL_COLUMNS,
+    )
 
 
 def _finish(
@@ -260,25 +274,38 @@ def _tracker(
     n_tracks = 0
     for label, idx in _by_label(df):
         sub = df.iloc[idx].reset_index(drop=True)
+        times = sub["timestamp"].to_numpy(float)
+        det_ids = sub["detection_id"].to_numpy()
         links = gated_links(sub, model)
         grp = groups(len(sub), links)
+        # rows and links sorted by group, so each group is a slice (linear in the total)
+        order = np.argsort(grp, kind="stable")
+        bounds = np.flatnonzero(np.diff(grp[order])) + 1
+        link_order = np.argsort(grp[links.src], kind="stable")
+        link_grp = grp[links.src][link_order]
+        local_index = np.empty(len(sub), dtype=np.int64)
         members, rows = [], []
-        for g in np.unique(grp):
-            local = np.flatnonzero(grp == g)
-            pos = -np.ones(len(sub), dtype=np.int64)
-            pos[local] = np.arange(len(local))
-            sel = pos[links.src] >= 0
+        for local in np.split(order, bounds):
+            g = int(grp[local[0]])
+            if len(local) == 1:  # a lone detection: one track, one hypothesis
+                members.append(idx[local])
+                rows += _hyp_rows(label, g, [(links.new_track_score, [[0]])], det_ids[local])
+                n_tracks += 1
+                continue
+            local_index[local] = np.arange(len(local))
+            a, b = np.searchsorted(link_grp, [g, g + 1])
+            sel = link_order[a:b]
             tracks_g, scored, n_t = solve(
-                sub["timestamp"].to_numpy(float)[local],
-                pos[links.src[sel]],
-                pos[links.dst[sel]],
+                times[local],
+                local_index[links.src[sel]],
+                local_index[links.dst[sel]],
                 links.ds[sel],
                 links.new_track_score,
                 g,
             )
             n_tracks += n_t
             members += [idx[local[np.array(t)]] for t in tracks_g]
-            rows += _hyp_rows(label, g, scored, sub["detection_id"].to_numpy()[local])
+            rows += _hyp_rows(label, g, scored, det_ids[local])
         per_label.append((members, pd.DataFrame(rows, columns=HYPOTHESIS_COLUMNS)))
     return _finish(
         df,

@@ -110,3 +110,58 @@ def write_frame_with_boxes(
     path.parent.mkdir(parents=True, exist_ok=True)
     cv2.imwrite(str(path), img)
     return path
+
+
+def survey_hypotheses(hypotheses):
+    """Survey-level hypotheses from per-group ones: the best of every group, and each
+    alternative of one group with the best of all others (score and total abundance)."""
+    import pandas as pd
+
+    best = hypotheses[hypotheses["rank"] == 0].set_index(["label", "group"])
+    total_score, total_n = float(best["score"].sum()), int(best["abundance"].sum())
+    key = list(zip(hypotheses["label"], hypotheses["group"], strict=True))
+    base_s = best["score"].reindex(key).to_numpy()
+    base_n = best["abundance"].reindex(key).to_numpy()
+    alt = pd.DataFrame(
+        {
+            "score": total_score - base_s + hypotheses["score"].to_numpy(),
+            "abundance": total_n - base_n + hypotheses["abundance"].to_numpy(),
+            "best": hypotheses["rank"].to_numpy() == 0,
+        }
+    )
+    alt = alt[~alt["best"]]
+    top = pd.DataFrame({"score": [total_score], "abundance": [total_n], "best": [True]})
+    return pd.concat([top, alt], ignore_index=True).sort_values(
+        "score", ascending=False, ignore_index=True
+    )
+
+
+def plot_hypotheses(hypotheses, path: str | PathLike[str]) -> Path:
+    """Hypothesis score against abundance for the whole survey (thesis Fig. 5.15): the best
+    hypothesis (ringed) and its neighbours that change one group's association."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    sh = survey_hypotheses(hypotheses)
+    fig, ax = plt.subplots(figsize=(6, 4.5), dpi=120)
+    ax.scatter(sh["abundance"], sh["score"], s=14, alpha=0.6, label="hypotheses")
+    b = sh.iloc[0]
+    ax.scatter(
+        [b["abundance"]],
+        [b["score"]],
+        s=90,
+        facecolors="none",
+        edgecolors="k",
+        label=f"best: {int(b['abundance'])} individuals",
+    )
+    ax.set_xlabel("abundance (individuals)")
+    ax.set_ylabel("hypothesis score (log-likelihood ratio)")
+    ax.legend(loc="best")
+    fig.tight_layout()
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path)
+    plt.close(fig)
+    return path
