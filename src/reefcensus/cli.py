@@ -354,14 +354,14 @@ def aggregate(
             gate_d2=gate_d2,
             gate_max_distance_m=gate_distance,
         )
-        options: dict = {
+        by_method: dict[str, dict[str, Any]] = {
             "exact": {"model": model, "k": k},
             "mht": {"model": model, "n_scan": n_scan or None, "max_track_length": max_track_length},
             "dbscan": {"eps_m": eps, "min_samples": min_samples, "keep_noise": not drop_noise},
             "stationary": {"radius_m": eps},
             "unique": {},
-        }.get(method, {})
-        result = run_aggregate(table, method, **options)
+        }
+        result = run_aggregate(table, method, **by_method.get(method, {}))
     except ReefcensusError as exc:
         _fail(exc)
     summary = result.summary()
