@@ -54,19 +54,32 @@ def test_table51_exact_and_k_best_agree_with_mht():
     np.testing.assert_allclose(exact.hypotheses["score"], mht.hypotheses["score"])
     assert exact.hypotheses["abundance"].tolist() == mht.hypotheses["abundance"].tolist()
     pd.testing.assert_frame_equal(
-        exact.individuals[["x", "y", "n_detections"]], mht.individuals[["x", "y", "n_detections"]])
+        exact.individuals[["x", "y", "n_detections"]], mht.individuals[["x", "y", "n_detections"]]
+    )
 
 
 @settings(max_examples=40, deadline=None)
 @given(st.integers(2, 7), st.integers(0, 10_000))
 def test_murty_k_best_equals_mis_enumeration(n, seed):
     rng = np.random.default_rng(seed)
-    det = pd.DataFrame({"detection_id": np.arange(n), "timestamp": np.sort(rng.choice(8, n)),
-                        "x": rng.uniform(0, 1.5, n), "y": rng.uniform(0, 1.5, n)})
+    det = pd.DataFrame(
+        {
+            "detection_id": np.arange(n),
+            "timestamp": np.sort(rng.choice(8, n)),
+            "x": rng.uniform(0, 1.5, n),
+            "y": rng.uniform(0, 1.5, n),
+        }
+    )
     model = RandomWalkModel(sigma2_m2_per_s=0.2, footprint_area_m2=1.0, density_per_m2=0.5)
     links = gated_links(det, model)
-    tracks, scored = track_group(det.timestamp.to_numpy(float), links.src, links.dst, links.ds,
-                                 model.new_track_score, n_scan=None)
+    tracks, scored = track_group(
+        det.timestamp.to_numpy(float),
+        links.src,
+        links.dst,
+        links.ds,
+        model.new_track_score,
+        n_scan=None,
+    )
     best_k = k_best(n, links.src, links.dst, links.w, len(scored) + 5)
     murty = sorted((n * model.new_track_score + s for s, _ in best_k), reverse=True)
     mis = [s for s, _ in scored]
@@ -74,8 +87,8 @@ def test_murty_k_best_equals_mis_enumeration(n, seed):
     np.testing.assert_allclose(murty, mis, atol=1e-9)
     succ = map_successors(n, links.src, links.dst, links.w)
     assert sorted(map(sorted, chains(succ))) == sorted(
-        sorted(list(tracks[i].detections)) for i in scored[0][1]) or np.isclose(
-        scored[0][0], scored[1][0])  # ties may pick either
+        sorted(list(tracks[i].detections)) for i in scored[0][1]
+    ) or np.isclose(scored[0][0], scored[1][0])  # ties may pick either
 
 
 def test_groups_are_solved_apart():
@@ -92,13 +105,22 @@ def test_rejected_rows_keep_their_reason():
     d.loc[2, "x"] = np.nan
     r = aggregate(d, "exact", model=T51)
     assert dict(zip(r.rejected.detection_id, r.rejected.reason, strict=True)) == {
-        1: "status miss", 2: "no position", 4: "status no_pose"}
+        1: "status miss",
+        2: "no position",
+        4: "status no_pose",
+    }
     assert sorted(r.assignments.detection_id) == [0, 3, 5]
 
 
 def test_dbscan_and_stationary():
-    pts = pd.DataFrame({"detection_id": range(7), "label": "urchin",
-                        "x": [0, 0.05, 0.02, 5, 5.04, 9, 20], "y": [0, 0.02, 0.04, 5, 5, 9, 20]})
+    pts = pd.DataFrame(
+        {
+            "detection_id": range(7),
+            "label": "urchin",
+            "x": [0, 0.05, 0.02, 5, 5.04, 9, 20],
+            "y": [0, 0.02, 0.04, 5, 5, 9, 20],
+        }
+    )
     r = aggregate(pts, "dbscan", eps_m=0.1, min_samples=2)
     assert r.abundance == 4 and r.meta["keep_noise"] is True
     assert sorted(r.individuals.n_detections) == [1, 1, 2, 3]
@@ -112,9 +134,14 @@ def test_dbscan_and_stationary():
 
 def test_caps_give_a_clear_error():
     s = simulate_point_process("fig5.12", seed=1, n_individuals=12, p_detect=1.0)
-    loose = RandomWalkModel(sigma2_m2_per_s=0.5, footprint_area_m2=1.0, density_per_m2=0.5,
-                            gate_d2=100, gate_max_distance_m=5)
-    with pytest.raises(TooManyHypotheses, match="group .* max_tracks=50.*method='exact'"):
+    loose = RandomWalkModel(
+        sigma2_m2_per_s=0.5,
+        footprint_area_m2=1.0,
+        density_per_m2=0.5,
+        gate_d2=100,
+        gate_max_distance_m=5,
+    )
+    with pytest.raises(TooManyHypotheses, match=r"group .* max_tracks=50.*method='exact'"):
         aggregate(s.detections, "mht", model=loose, max_tracks=50)
 
 

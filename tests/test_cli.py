@@ -192,8 +192,17 @@ def test_aggregate_a_localised_table(tmp_path):
 
     det = simulate_point_process("lobster", seed=2).detections
     det.assign(status="hit").to_csv(tmp_path / "loc.csv", index=False)
-    r = run("aggregate", tmp_path / "loc.csv", "--method", "exact", "-o", tmp_path / "ind.gpkg",
-            "--plot", tmp_path / "h.png", "--json")
+    r = run(
+        "aggregate",
+        tmp_path / "loc.csv",
+        "--method",
+        "exact",
+        "-o",
+        tmp_path / "ind.gpkg",
+        "--plot",
+        tmp_path / "h.png",
+        "--json",
+    )
     assert r.exit_code == 0, r.output
     out = json.loads(r.stdout)
     ind = gpd.read_file(tmp_path / "ind.gpkg", layer="individuals")
