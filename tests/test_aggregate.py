@@ -155,3 +155,32 @@ def test_lobster_survey_exact_and_mht_finish_and_count_sensibly():
     assert seen * 0.7 <= exact.abundance <= seen * 2.5 + 5
     mht = aggregate(s.detections, "mht", model=model, n_scan=5)  # no manual split needed
     assert mht.abundance == pytest.approx(exact.abundance, rel=0.2)
+
+
+def test_posterior_exact_enumeration_and_mcmc_agree():
+    from reefcensus.aggregate.posterior import convolve, group_abundance_pmf, summarise
+
+    d = table51_detections()
+    links = gated_links(d, T51)
+    lo, pmf, how = group_abundance_pmf(6, links.src, links.dst, links.w)
+    assert how == "exact" and lo == 3 and pmf.sum() == pytest.approx(1.0)
+    # by hand: P(h) ∝ exp(sum of link weights) over the 19 hypotheses
+    scored = track_group(d.timestamp.to_numpy(float), links.src, links.dst, links.ds,
+                         T51.new_track_score, n_scan=None)[1]
+    by_hand = np.zeros(4)
+    for s, tr in scored:
+        by_hand[len(tr) - 3] += np.exp(s)
+    np.testing.assert_allclose(pmf, by_hand / by_hand.sum())
+    lo2, pmf2, how2 = group_abundance_pmf(6, links.src, links.dst, links.w, enumerate_max=0,
+                                          sweeps=20000, rng=np.random.default_rng(1))
+    assert how2 == "mcmc" and lo2 == 3
+    np.testing.assert_allclose(pmf2[:3], pmf[:3], atol=0.02)
+    lo3, total = convolve([(lo, pmf), (lo, pmf)])
+    assert lo3 == 6 and summarise(lo3, total)["abundance_mean"] == pytest.approx(
+        2 * float((np.arange(3, 3 + len(pmf)) * pmf).sum()))
+
+
+def test_exact_reports_the_posterior():
+    r = aggregate(table51_detections(), "exact", model=T51)
+    assert r.meta["abundance_low_95"] <= r.abundance <= r.meta["abundance_high_95"]
+    assert r.abundance_pmf.probability.sum() == pytest.approx(1.0)

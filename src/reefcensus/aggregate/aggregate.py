@@ -59,6 +59,7 @@ class AggregationResult:
     hypotheses: pd.DataFrame
     rejected: pd.DataFrame  # detection_id, reason
     meta: dict[str, Any] = field(default_factory=dict)
+    abundance_pmf: pd.DataFrame | None = None  # abundance, probability (exact method)
 
     @property
     def abundance(self) -> int:
@@ -355,10 +356,19 @@ def aggregate_exact(
     model: RandomWalkModel | None = None,
     k: int = 10,
     k_best_max_group: int = 60,
+    posterior: bool = True,
+    seed: int = 0,
 ) -> AggregationResult:
     """Exact MAP association per group; Murty's ``k`` best hypotheses for groups of up to
-    ``k_best_max_group`` detections (larger groups report the MAP only)."""
+    ``k_best_max_group`` detections (larger groups report the MAP only); with ``posterior``,
+    the abundance distribution (exact enumeration or MCMC per group, seeded) and its mean and
+    95 % interval in ``meta`` and ``abundance_pmf``."""
+    from reefcensus.aggregate.posterior import convolve, group_abundance_pmf, summarise
+
     model = model or RandomWalkModel()
+    rng = np.random.default_rng(seed)
+    pmfs: list[tuple[int, np.ndarray]] = []
+    methods: list[str] = []
 
     def solve(times, src, dst, ds, s_new, g):
         n = len(times)
@@ -368,13 +378,31 @@ def aggregate_exact(
         if k > 1 and n <= k_best_max_group:
             scored = [(n * s_new + tot, chains(sc)) for tot, sc in k_best(n, src, dst, w, k)]
         else:
-            total = float(
-                sum(w[(src == j) & (dst == succ[j])].sum() for j in range(n) if succ[j] >= 0)
-            )
+            has = succ >= 0
+            lookup = {(int(a), int(b)): float(x) for a, b, x in zip(src, dst, w, strict=True)}
+            total = sum(lookup[(j, int(succ[j]))] for j in np.flatnonzero(has))
             scored = [(n * s_new + total, best)]
+        if posterior:
+            lo, pmf, how = group_abundance_pmf(n, src, dst, w, rng=rng)
+            pmfs.append((lo, pmf))
+            methods.append(how)
         return best, scored, len(best)
 
-    return _tracker(localised, model, solve, "exact", {"k": k})
+    result = _tracker(localised, model, solve, "exact", {"k": k})
+    if posterior:
+        h = result.hypotheses
+        n_groups = len(h[["label", "group"]].drop_duplicates()) if len(h) else 0
+        pmfs += [(1, np.array([1.0]))] * (n_groups - len(pmfs))  # lone detections
+        lo, pmf = convolve(pmfs)
+        result.meta.update(summarise(lo, pmf))
+        result.meta["posterior"] = {
+            "exact_groups": methods.count("exact") + n_groups - len(methods),
+            "mcmc_groups": methods.count("mcmc"),
+        }
+        result.abundance_pmf = pd.DataFrame(
+            {"abundance": lo + np.arange(len(pmf)), "probability": pmf}
+        )
+    return result
 
 
 AGGREGATORS: dict[str, Callable[..., AggregationResult]] = {

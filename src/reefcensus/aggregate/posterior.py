@@ -1,0 +1,97 @@
+"""A posterior over abundance from the random-walk score.
+
+Within a group the hypotheses' scores are log-likelihood ratios, so ``P(h) ∝ exp(S_h)``;
+``S_h = N S_new + sum w`` and ``N S_new`` is the same for every hypothesis of the group, so
+``P(h) ∝ exp(sum of its link weights)``.  The abundance of ``h`` is ``N - links``.
+
+- small groups: every hypothesis, enumerated exactly (Murty's method until exhausted);
+- large groups: Markov chain Monte Carlo over associations: a Gibbs sweep re-draws each
+  detection's successor among "none" and its gated successors that are free, with
+  probability ∝ ``exp(w)`` (the exact conditional, so the chain has the right stationary
+  distribution); seeded.
+
+Groups are independent, so the survey's abundance distribution is the convolution of theirs.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from reefcensus.aggregate.exact import k_best, map_successors
+
+
+def _pmf_from(abundances: np.ndarray, weights: np.ndarray) -> tuple[int, np.ndarray]:
+    lo = int(abundances.min())
+    pmf = np.bincount(abundances - lo, weights=weights)
+    return lo, pmf / pmf.sum()
+
+
+def group_abundance_pmf(
+    n: int,
+    src: np.ndarray,
+    dst: np.ndarray,
+    w: np.ndarray,
+    *,
+    enumerate_max: int = 4000,
+    sweeps: int = 2000,
+    burn_in: int = 200,
+    rng: np.random.Generator | None = None,
+) -> tuple[int, np.ndarray, str]:
+    """``(lowest abundance, pmf, 'exact' | 'mcmc')`` of one group."""
+    if len(src) == 0:
+        return n, np.array([1.0]), "exact"
+    hyps = k_best(n, src, dst, w, enumerate_max + 1) if n <= 40 else []
+    if 0 < len(hyps) <= enumerate_max:
+        totals = np.array([s for s, _ in hyps])
+        links = np.array([int((succ >= 0).sum()) for _, succ in hyps])
+        lo, pmf = _pmf_from(n - links, np.exp(totals - totals.max()))
+        return lo, pmf, "exact"
+    rng = rng or np.random.default_rng(0)
+    out_links: list[list[tuple[int, float]]] = [[] for _ in range(n)]
+    for a, b, ww in zip(src, dst, w, strict=True):
+        out_links[int(a)].append((int(b), float(ww)))
+    succ = map_successors(n, src, dst, w)
+    pred = np.full(n, -1, dtype=np.int64)
+    pred[succ[succ >= 0]] = np.flatnonzero(succ >= 0)
+    counts = np.zeros(n + 1)
+    n_links = int((succ >= 0).sum())
+    movable = [j for j in range(n) if out_links[j]]
+    for sweep in range(sweeps + burn_in):
+        for j in rng.permutation(movable):
+            options = [(-1, 0.0)] + [(k, ww) for k, ww in out_links[j] if pred[k] in (-1, j)]
+            lw = np.array([o[1] for o in options])
+            p = np.exp(lw - lw.max())
+            choice = options[rng.choice(len(options), p=p / p.sum())][0]
+            old = succ[j]
+            if old >= 0:
+                pred[old] = -1
+                n_links -= 1
+            succ[j] = choice
+            if choice >= 0:
+                pred[choice] = j
+                n_links += 1
+        if sweep >= burn_in:
+            counts[n - n_links] += 1
+    nz = np.flatnonzero(counts)
+    return int(nz[0]), counts[nz[0] : nz[-1] + 1] / counts.sum(), "mcmc"
+
+
+def convolve(pmfs: list[tuple[int, np.ndarray]]) -> tuple[int, np.ndarray]:
+    """Distribution of the sum of independent abundances."""
+    lo, total = 0, np.array([1.0])
+    for g_lo, pmf in pmfs:
+        lo += g_lo
+        total = np.convolve(total, pmf)
+    return lo, total
+
+
+def summarise(lo: int, pmf: np.ndarray) -> dict[str, float]:
+    """Mean, mode and the central 95 % interval of an abundance pmf."""
+    values = lo + np.arange(len(pmf))
+    cdf = np.cumsum(pmf)
+    return {
+        "abundance_mean": float((values * pmf).sum()),
+        "abundance_mode": int(values[np.argmax(pmf)]),
+        "abundance_low_95": int(values[np.searchsorted(cdf, 0.025)]),
+        "abundance_high_95": int(values[min(np.searchsorted(cdf, 0.975), len(cdf) - 1)]),
+    }
