@@ -28,10 +28,11 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from reefcensus.aggregate.exact import chains, k_best, map_successors
+from reefcensus.aggregate.exact import chains, k_best, map_successors, map_with_false_alarms
 from reefcensus.aggregate.links import gated_links, groups
 from reefcensus.aggregate.mht import track_group
 from reefcensus.aggregate.motion import RandomWalkModel
+from reefcensus.aggregate.observation import ObservationModel
 from reefcensus.errors import InputError
 
 INDIVIDUAL_COLUMNS = [
@@ -268,7 +269,12 @@ def _hyp_rows(label, group, scored, det_ids) -> list[dict]:
 
 
 def _tracker(
-    localised: pd.DataFrame, model, solve: Callable, method: str, meta: dict
+    localised: pd.DataFrame,
+    model,
+    solve: Callable,
+    method: str,
+    meta: dict,
+    fast_singletons: bool = True,
 ) -> AggregationResult:
     df, rejected = _usable(localised, need_time=True)
     per_label = []
@@ -286,9 +292,10 @@ def _tracker(
         link_grp = grp[links.src][link_order]
         local_index = np.empty(len(sub), dtype=np.int64)
         members, rows = [], []
+        false_alarms: list[int] = []
         for local in np.split(order, bounds):
             g = int(grp[local[0]])
-            if len(local) == 1:  # a lone detection: one track, one hypothesis
+            if len(local) == 1 and fast_singletons:  # a lone detection: one track
                 members.append(idx[local])
                 rows += _hyp_rows(label, g, [(links.new_track_score, [[0]])], det_ids[local])
                 n_tracks += 1
@@ -296,18 +303,34 @@ def _tracker(
             local_index[local] = np.arange(len(local))
             a, b = np.searchsorted(link_grp, [g, g + 1])
             sel = link_order[a:b]
-            tracks_g, scored, n_t = solve(
+            found = solve(
                 times[local],
                 local_index[links.src[sel]],
                 local_index[links.dst[sel]],
                 links.ds[sel],
                 links.new_track_score,
                 g,
+                sub.iloc[local],
             )
+            tracks_g, scored, n_t = found[:3]
+            false_alarms += [int(det_ids[local[f]]) for f in (found[3] if len(found) > 3 else [])]
             n_tracks += n_t
             members += [idx[local[np.array(t)]] for t in tracks_g]
             rows += _hyp_rows(label, g, scored, det_ids[local])
         per_label.append((members, pd.DataFrame(rows, columns=HYPOTHESIS_COLUMNS)))
+        if false_alarms:
+            rejected = pd.concat(
+                [
+                    rejected,
+                    pd.DataFrame(
+                        {
+                            "detection_id": false_alarms,
+                            "reason": "false alarm (observation model MAP)",
+                        }
+                    ),
+                ],
+                ignore_index=True,
+            )
     return _finish(
         df,
         rejected,
@@ -329,7 +352,7 @@ def aggregate_mht(
     """The thesis MHT; the best hypothesis of each group gives the individuals."""
     model = model or RandomWalkModel()
 
-    def solve(times, src, dst, ds, s_new, g):
+    def solve(times, src, dst, ds, s_new, g, frame):
         tracks, scored = track_group(
             times,
             src,
@@ -358,19 +381,34 @@ def aggregate_exact(
     k_best_max_group: int = 60,
     posterior: bool = True,
     seed: int = 0,
+    observation: ObservationModel | None = None,
 ) -> AggregationResult:
     """Exact MAP association per group; Murty's ``k`` best hypotheses for groups of up to
     ``k_best_max_group`` detections (larger groups report the MAP only); with ``posterior``,
     the abundance distribution (exact enumeration or MCMC per group, seeded) and its mean and
-    95 % interval in ``meta`` and ``abundance_pmf``."""
+    95 % interval in ``meta`` and ``abundance_pmf``.
+
+    With an :class:`~reefcensus.aggregate.observation.ObservationModel` the scores include
+    detection probability, missed detections and false alarms (the MAP only: no k-best and
+    no posterior yet), and detections judged false alarms go to ``rejected``."""
+    from reefcensus.aggregate.observation import association_weights
     from reefcensus.aggregate.posterior import convolve, group_abundance_pmf, summarise
 
     model = model or RandomWalkModel()
     rng = np.random.default_rng(seed)
     pmfs: list[tuple[int, np.ndarray]] = []
     methods: list[str] = []
+    use_posterior = posterior and observation is None
 
-    def solve(times, src, dst, ds, s_new, g):
+    def solve_observed(times, src, dst, ds, g, frame):
+        birth, end, link = association_weights(frame, src, dst, ds, model, observation)
+        succ, alarm, score = map_with_false_alarms(len(times), src, dst, link, birth, end)
+        kept = [t for t in chains(succ) if not (len(t) == 1 and alarm[t[0]])]
+        return kept, [(score, kept)], len(kept), list(np.flatnonzero(alarm))
+
+    def solve(times, src, dst, ds, s_new, g, frame):
+        if observation is not None:
+            return solve_observed(times, src, dst, ds, g, frame)
         n = len(times)
         w = ds - s_new
         succ = map_successors(n, src, dst, w)
@@ -382,14 +420,21 @@ def aggregate_exact(
             lookup = {(int(a), int(b)): float(x) for a, b, x in zip(src, dst, w, strict=True)}
             total = sum(lookup[(j, int(succ[j]))] for j in np.flatnonzero(has))
             scored = [(n * s_new + total, best)]
-        if posterior:
+        if use_posterior:
             lo, pmf, how = group_abundance_pmf(n, src, dst, w, rng=rng)
             pmfs.append((lo, pmf))
             methods.append(how)
         return best, scored, len(best)
 
-    result = _tracker(localised, model, solve, "exact", {"k": k})
-    if posterior:
+    result = _tracker(
+        localised,
+        model,
+        solve,
+        "exact",
+        {"k": k, "observation_model": observation is not None},
+        fast_singletons=observation is None,
+    )
+    if use_posterior:
         h = result.hypotheses
         n_groups = len(h[["label", "group"]].drop_duplicates()) if len(h) else 0
         pmfs += [(1, np.array([1.0]))] * (n_groups - len(pmfs))  # lone detections

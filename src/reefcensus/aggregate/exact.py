@@ -20,11 +20,14 @@ from scipy.sparse.csgraph import min_weight_full_bipartite_matching
 FORBIDDEN = -1e12
 
 
-def _matrix(n: int, src: np.ndarray, dst: np.ndarray, w: np.ndarray) -> np.ndarray:
-    """N x 2N weights: column k < N = "k follows j", column N + j = "j ends its track"."""
+def _matrix(
+    n: int, src: np.ndarray, dst: np.ndarray, w: np.ndarray, end: np.ndarray | None = None
+) -> np.ndarray:
+    """N x 2N weights: column k < N = "k follows j", column N + j = "j ends its track"
+    (weight ``end[j]``, 0 by default)."""
     m = np.full((n, 2 * n), FORBIDDEN)
     m[src, dst] = w
-    m[np.arange(n), n + np.arange(n)] = 0.0
+    m[np.arange(n), n + np.arange(n)] = 0.0 if end is None else end
     return m
 
 
@@ -41,25 +44,30 @@ def successors_from_columns(n: int, cols: np.ndarray) -> np.ndarray:
     return np.where(cols < n, cols, -1)
 
 
-def map_successors(n: int, src: np.ndarray, dst: np.ndarray, w: np.ndarray) -> np.ndarray:
-    """The maximum-weight set of links (links with ``w <= 0`` never help the MAP, so only
-    positive ones enter).  Dense for small groups, sparse (scipy's bipartite matching) for
-    large ones.  Returns the successor of each detection (-1 for none)."""
-    keep = w > 0
-    src, dst, w = src[keep], dst[keep], w[keep]
+def map_successors(
+    n: int, src: np.ndarray, dst: np.ndarray, w: np.ndarray, end: np.ndarray | None = None
+) -> np.ndarray:
+    """The maximum-weight set of links; ``end[j]`` is the weight of j ending its track (0 by
+    default, when links with ``w <= 0`` can never help and are left out).  Dense for small
+    groups, sparse (scipy's bipartite matching) for large ones.  Returns the successor of
+    each detection (-1 for none)."""
+    if end is None:
+        keep = w > 0
+        src, dst, w = src[keep], dst[keep], w[keep]
     succ = np.full(n, -1, dtype=np.int64)
     if len(src) == 0:
         return succ
     if n <= 300:
-        found = _solve(_matrix(n, src, dst, w))
+        found = _solve(_matrix(n, src, dst, w, end))
         assert found is not None
         return successors_from_columns(n, found[1])
     # sparse: rows = detections, columns = successors + one private "end" column per row;
-    # minimise -w (shifted positive: the matching must be full, the end columns cost 0)
-    shift = float(w.max()) + 1.0
+    # costs shifted positive (every row is matched once, so the shift is a constant)
+    end_w = np.zeros(n) if end is None else np.asarray(end, dtype=float)
+    shift = float(max(w.max(), end_w.max())) + 1.0
     r = np.concatenate([src, np.arange(n)])
     c = np.concatenate([dst, n + np.arange(n)])
-    cost = np.concatenate([shift - w, np.full(n, shift)])
+    cost = np.concatenate([shift - w, shift - end_w])
     graph = csr_matrix((cost, (r, c)), shape=(n, 2 * n))
     rows, cols = min_weight_full_bipartite_matching(graph)
     matched = np.empty(n, dtype=np.int64)
@@ -116,3 +124,32 @@ def chains(succ: np.ndarray) -> list[list[int]]:
             track.append(int(succ[track[-1]]))
         out.append(track)
     return out
+
+
+def map_with_false_alarms(
+    n: int, src: np.ndarray, dst: np.ndarray, link: np.ndarray, birth: np.ndarray, end: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, float]:
+    """Exact MAP when every detection may also be a false alarm (score 0).
+
+    Square assignment: rows are the detections (as predecessors) and one "source" per
+    detection; columns the detections (as successors) and one "sink" per detection.  Row j ->
+    column k is the link j -> k; row j -> sink j ends j's track (``end[j]``); source k ->
+    column k starts a track at k (``birth[k]``); row k -> column k (a self-loop) makes k a
+    false alarm (0); sources and sinks left over pair up at 0.  A detection that is linked
+    cannot be a false alarm, and an isolated one is the better of singleton (birth + end) and
+    false alarm, chosen jointly with all links.
+
+    Returns ``(successor (-1 none), is_false_alarm, total score)``.
+    """
+    m = np.full((2 * n, 2 * n), FORBIDDEN)
+    m[src, dst] = link
+    ar = np.arange(n)
+    m[ar, n + ar] = end
+    m[n + ar, ar] = birth
+    m[n:, n:] = 0.0
+    m[ar, ar] = 0.0
+    rows, cols = linear_sum_assignment(m, maximize=True)
+    total = float(m[rows, cols].sum())
+    c = cols[:n]
+    succ = np.where((c < n) & (c != ar), c, -1)
+    return succ, c == ar, total
