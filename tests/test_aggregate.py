@@ -165,22 +165,86 @@ def test_posterior_exact_enumeration_and_mcmc_agree():
     lo, pmf, how = group_abundance_pmf(6, links.src, links.dst, links.w)
     assert how == "exact" and lo == 3 and pmf.sum() == pytest.approx(1.0)
     # by hand: P(h) ∝ exp(sum of link weights) over the 19 hypotheses
-    scored = track_group(d.timestamp.to_numpy(float), links.src, links.dst, links.ds,
-                         T51.new_track_score, n_scan=None)[1]
+    scored = track_group(
+        d.timestamp.to_numpy(float),
+        links.src,
+        links.dst,
+        links.ds,
+        T51.new_track_score,
+        n_scan=None,
+    )[1]
     by_hand = np.zeros(4)
     for s, tr in scored:
         by_hand[len(tr) - 3] += np.exp(s)
     np.testing.assert_allclose(pmf, by_hand / by_hand.sum())
-    lo2, pmf2, how2 = group_abundance_pmf(6, links.src, links.dst, links.w, enumerate_max=0,
-                                          sweeps=20000, rng=np.random.default_rng(1))
+    lo2, pmf2, how2 = group_abundance_pmf(
+        6,
+        links.src,
+        links.dst,
+        links.w,
+        enumerate_max=0,
+        sweeps=20000,
+        rng=np.random.default_rng(1),
+    )
     assert how2 == "mcmc" and lo2 == 3
     np.testing.assert_allclose(pmf2[:3], pmf[:3], atol=0.02)
     lo3, total = convolve([(lo, pmf), (lo, pmf)])
     assert lo3 == 6 and summarise(lo3, total)["abundance_mean"] == pytest.approx(
-        2 * float((np.arange(3, 3 + len(pmf)) * pmf).sum()))
+        2 * float((np.arange(3, 3 + len(pmf)) * pmf).sum())
+    )
 
 
 def test_exact_reports_the_posterior():
     r = aggregate(table51_detections(), "exact", model=T51)
     assert r.meta["abundance_low_95"] <= r.abundance <= r.meta["abundance_high_95"]
     assert r.abundance_pmf.probability.sum() == pytest.approx(1.0)
+
+
+def test_false_alarm_option_is_chosen_jointly():
+    from reefcensus.aggregate.exact import map_with_false_alarms
+
+    # three detections: 0 -> 1 is a strong link; 2 is alone
+    src, dst, link = np.array([0]), np.array([1]), np.array([4.0])
+    birth = np.array([-1.0, -1.0, -1.0])
+    end = np.array([-0.5, -0.5, -0.5])
+    succ, alarm, total = map_with_false_alarms(3, src, dst, link, birth, end)
+    assert succ.tolist() == [1, -1, -1] and alarm.tolist() == [False, False, True]
+    assert total == pytest.approx(-1.0 + 4.0 - 0.5)  # birth(0) + link + end(1); 2 is an FA
+    # a weak link is not worth two real detections: both become false alarms
+    succ, alarm, total = map_with_false_alarms(3, src, dst, np.array([1.0]), birth, end)
+    assert alarm.tolist() == [True, True, True] and total == 0.0
+    # a lone detection with a positive singleton score stays an individual
+    succ, alarm, _ = map_with_false_alarms(
+        1, src[:0], dst[:0], link[:0], np.array([2.0]), np.array([-0.5])
+    )
+    assert not alarm[0]
+
+
+def test_observation_model_stops_the_over_count():
+    from reefcensus.aggregate.observation import ObservationModel
+
+    errors_thesis, errors_obs = [], []
+    for seed in range(3):
+        s = simulate_point_process("lobster", seed=seed)
+        d = s.detections
+        seen = d.loc[~d.is_false_positive, "individual_id"].nunique()
+        obs = ObservationModel(p_detect=0.8, false_alarms_per_image=0.02, footprints=s.footprints)
+        r = aggregate(d, "exact", observation=obs)
+        fa = set(r.rejected.detection_id)
+        fp = set(d.detection_id[d.is_false_positive])
+        assert len(fa & fp) >= 0.85 * len(fp)  # the false positives are found
+        assert sorted(set(r.assignments.detection_id) | fa) == sorted(d.detection_id)
+        errors_obs.append(r.abundance - seen)
+        errors_thesis.append(aggregate(d, "exact").abundance - seen)
+    assert np.abs(errors_obs).max() <= 0.25 * 25
+    assert np.mean(errors_thesis) > 20  # the thesis score counts every false positive
+
+
+def test_observation_model_without_footprints_keeps_the_thesis_links():
+    from reefcensus.aggregate.observation import ObservationModel
+
+    d = table51_detections()
+    obs = ObservationModel(p_detect=1.0, false_alarms_per_image=1e-9)  # ~no false alarms
+    r = aggregate(d, "exact", model=T51, observation=obs)
+    assert sorted(r.individuals.detection_ids.tolist()) == [[0, 1], [2, 3], [4, 5]]
+    assert len(r.rejected) == 0

@@ -212,3 +212,46 @@ def test_aggregate_a_localised_table(tmp_path):
     assert (tmp_path / "h.png").read_bytes()[:4] == b"\x89PNG"
     bad = run("aggregate", tmp_path / "loc.csv", "--method", "kmeans")
     assert bad.exit_code == 2 and "unknown aggregation method" in bad.stderr
+
+
+def test_experiments_write_tables_and_plots(tmp_path):
+    import pandas as pd
+
+    r = run("experiment", "robustness", "--runs", "3", "-o", tmp_path / "rob", "--json")
+    assert r.exit_code == 0, r.output
+    out = json.loads(r.stdout)
+    summary = pd.read_csv(out["outputs"]["summary"])
+    assert len(summary) == 9 and (summary.runs == 3).all()
+    assert Path(out["outputs"]["plot"]).read_bytes()[:4] == b"\x89PNG"
+    r = run("experiment", "accuracy", "--seeds", "1", "-o", tmp_path / "acc", "--json")
+    assert r.exit_code == 0, r.output
+    acc = pd.read_csv(json.loads(r.stdout)["outputs"]["runs"])
+    assert set(acc.method) == {
+        "raw count",
+        "dbscan 0.5 m",
+        "mht (thesis)",
+        "exact MAP",
+        "exact + observation model",
+    }
+    lob = acc[acc.preset == "lobster"].set_index("method")
+    assert abs(lob.loc["exact + observation model", "error_vs_detected"]) < abs(
+        lob.loc["exact MAP", "error_vs_detected"]
+    )
+
+
+def test_aggregate_with_the_observation_model():
+    r = run(
+        "aggregate",
+        "--preset",
+        "lobster",
+        "--seed",
+        "1",
+        "--p-detect",
+        "0.8",
+        "--false-alarms",
+        "0.02",
+        "--json",
+    )
+    assert r.exit_code == 0, r.output
+    out = json.loads(r.stdout)
+    assert out["observation_model"] and out["rejected"] > 20 and out["abundance"] < 35

@@ -8,6 +8,7 @@ import sys
 from pathlib import Path
 from typing import Annotated, Any
 
+import numpy as np
 import typer
 from rich.console import Console
 from rich.markup import escape
@@ -49,7 +50,7 @@ def _emit(result: dict[str, Any], as_json: bool, lines: list[str]) -> None:
         sys.stdout.write(json.dumps(result, default=str) + "\n")
     else:
         for line in lines:
-            out.print(line, highlight=False)
+            out.print(line, highlight=False, soft_wrap=True)
 
 
 def _fail(exc: Exception) -> None:
@@ -312,6 +313,19 @@ def aggregate(
     eps: Annotated[float, typer.Option(help="dbscan eps / stationary radius, m")] = 0.3,
     min_samples: Annotated[int, typer.Option(help="dbscan min_samples")] = 2,
     drop_noise: Annotated[bool, typer.Option(help="dbscan: drop noise points")] = False,
+    p_detect: Annotated[
+        float | None,
+        typer.Option(help="exact: use the observation model with this detection probability"),
+    ] = None,
+    false_alarms: Annotated[
+        float, typer.Option(help="observation model: false alarms per image")
+    ] = 0.02,
+    footprints: Annotated[
+        Path | None,
+        typer.Option(
+            help="observation model: image footprints CSV (timestamp,xmin,ymin,xmax,ymax)"
+        ),
+    ] = None,
     output: Annotated[
         Path | None, typer.Option("-o", "--output", help="individuals .gpkg (+ CSVs beside it)")
     ] = None,
@@ -354,8 +368,22 @@ def aggregate(
             gate_d2=gate_d2,
             gate_max_distance_m=gate_distance,
         )
+        observation = None
+        if p_detect is not None:
+            import pandas as pd
+
+            from reefcensus.aggregate.observation import ObservationModel
+
+            foot = (
+                pd.read_csv(footprints)
+                if footprints is not None
+                else (sim.footprints if preset is not None else None)
+            )
+            observation = ObservationModel(
+                p_detect=p_detect, false_alarms_per_image=false_alarms, footprints=foot
+            )
         by_method: dict[str, dict[str, Any]] = {
-            "exact": {"model": model, "k": k},
+            "exact": {"model": model, "k": k, "observation": observation},
             "mht": {"model": model, "n_scan": n_scan or None, "max_track_length": max_track_length},
             "dbscan": {"eps_m": eps, "min_samples": min_samples, "keep_noise": not drop_noise},
             "stationary": {"radius_m": eps},
@@ -404,6 +432,96 @@ def aggregate(
             f"detections ({summary['rejected']} rejected), {summary['groups']} groups, "
             f"{summary['hypotheses']} hypotheses"
         ],
+    )
+
+
+experiment_app = typer.Typer(no_args_is_help=True, help="Experiments on simulated surveys.")
+app.add_typer(experiment_app, name="experiment")
+
+
+@experiment_app.command("robustness")
+def experiment_robustness(
+    runs: Annotated[int, typer.Option(help="simulated fig5.12 surveys")] = 50,
+    seed: Annotated[int, typer.Option(help="first seed")] = 0,
+    output: Annotated[Path, typer.Option("-o", "--output", help="output folder")] = Path(
+        "robustness"
+    ),
+    as_json: JsonFlag = False,
+) -> None:
+    """Thesis Fig. 5.13: tracker sigma^2 and density varied around the truth; how often do
+    wrong hypotheses outscore the true one?"""
+    from reefcensus.aggregate.experiments import robustness, write_experiment
+
+    per_run, summary = robustness(runs, seed=seed)
+    paths = write_experiment(
+        "robustness", output, {"runs": per_run, "summary": summary}, {"runs": runs, "seed": seed}
+    )
+    paths["plot"] = str(_plot_robustness(summary, output / "robustness.png"))
+    result = {"outputs": paths, "summary": summary.to_dict("records")}
+    _emit(
+        result, as_json, [summary.to_string(index=False), *(f"wrote {p}" for p in paths.values())]
+    )
+
+
+def _plot_robustness(summary, path: Path) -> Path:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(9, 3.8), dpi=110)
+    for ax, col, title in (
+        (axes[0], "mean_wrong_above_truth", "wrong hypotheses above truth"),
+        (axes[1], "top10pct_right_abundance", "top 10 % with the right abundance"),
+    ):
+        grid = summary.pivot(index="sigma2_factor", columns="density_factor", values=col)
+        im = ax.imshow(grid.to_numpy(), origin="lower", cmap="viridis")
+        ax.set_xticks(range(len(grid.columns)), [f"{v:g}x" for v in grid.columns])
+        ax.set_yticks(range(len(grid.index)), [f"{v:g}x" for v in grid.index])
+        ax.set_xlabel("density given / true")
+        ax.set_ylabel("sigma^2 given / true")
+        ax.set_title(title)
+        for (i, j), v in np.ndenumerate(grid.to_numpy()):
+            ax.text(j, i, f"{v:.2f}", ha="center", va="center", color="w", fontsize=8)
+        fig.colorbar(im, ax=ax)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+    return path
+
+
+@experiment_app.command("accuracy")
+def experiment_accuracy(
+    seeds: Annotated[int, typer.Option(help="seeds per preset")] = 5,
+    output: Annotated[Path, typer.Option("-o", "--output", help="output folder")] = Path(
+        "accuracy"
+    ),
+    as_json: JsonFlag = False,
+) -> None:
+    """Abundance from raw counts, DBSCAN, the thesis MHT, the exact MAP and the exact MAP with
+    the observation model, against the truth, on simulated lobster and fig5.12 surveys."""
+    from reefcensus.aggregate.experiments import accuracy, write_experiment
+
+    table = accuracy(seeds=tuple(range(seeds)))
+    summary = (
+        table.groupby(["preset", "method"], sort=False)
+        .agg(
+            runs=("seed", "count"),
+            mean_true_detected=("true_detected", "mean"),
+            mean_estimate=("estimate", "mean"),
+            mean_error=("error_vs_detected", "mean"),
+            mean_abs_error=("error_vs_detected", lambda v: float(np.abs(v).mean())),
+            link_precision=("link_precision", "mean"),
+            link_recall=("link_recall", "mean"),
+        )
+        .reset_index()
+    )
+    paths = write_experiment(
+        "accuracy", output, {"runs": table, "summary": summary}, {"seeds": seeds}
+    )
+    result = {"outputs": paths, "summary": summary.to_dict("records")}
+    _emit(
+        result, as_json, [summary.to_string(index=False), *(f"wrote {p}" for p in paths.values())]
     )
 
 

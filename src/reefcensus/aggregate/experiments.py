@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 from itertools import pairwise
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pandas as pd
@@ -14,6 +15,7 @@ from reefcensus.aggregate.aggregate import aggregate
 from reefcensus.aggregate.exact import k_best
 from reefcensus.aggregate.links import gated_links
 from reefcensus.aggregate.motion import RandomWalkModel
+from reefcensus.aggregate.observation import ObservationModel
 from reefcensus.progress import progress
 from reefcensus.simulate.pointprocess import PRESETS, simulate_point_process
 
@@ -49,7 +51,7 @@ def robustness(
     (all its links pass the gates), how many wrong hypotheses score above it, and the share
     of the top 10 % of hypotheses with the right abundance."""
     cfg = PRESETS["fig5.12"]
-    true_density = cfg.n_individuals / (cfg.region_x_m * cfg.region_y_m)
+    true_density = (cfg.n_individuals or 0) / (cfg.region_x_m * cfg.region_y_m)
     rows = []
     for run in progress(range(runs), description="robustness runs", enabled=show_progress):
         sim = simulate_point_process("fig5.12", seed=seed + run)
@@ -122,7 +124,7 @@ def accuracy(
 ) -> pd.DataFrame:
     """True abundance vs raw count, DBSCAN, the thesis MHT, the exact MAP (and its 95 %
     interval), on simulated surveys with P_D < 1 and false positives."""
-    overrides = {
+    overrides: dict[str, dict[str, Any]] = {
         "lobster": {},
         "fig5.12": {
             "p_detect": 0.8,
@@ -149,6 +151,16 @@ def accuracy(
             "dbscan 0.5 m": aggregate(det, "dbscan", eps_m=0.5, min_samples=1),
             "mht (thesis)": aggregate(det, "mht", model=model, n_scan=5),
             "exact MAP": aggregate(det, "exact", model=model, k=1),
+            "exact + observation model": aggregate(
+                det,
+                "exact",
+                model=model,
+                observation=ObservationModel(
+                    p_detect=sim.config.p_detect,
+                    false_alarms_per_image=max(sim.config.false_positives_per_image, 1e-6),
+                    footprints=sim.footprints,
+                ),
+            ),
         }
         for name, res in results.items():
             if res is None:
@@ -169,6 +181,11 @@ def accuracy(
                     "true_detected": detected,
                     "estimate": est,
                     "error_vs_detected": est - detected,
+                    "false_alarms_rejected": int(
+                        (res.rejected["reason"].str.startswith("false alarm")).sum()
+                    )
+                    if res is not None and len(res.rejected)
+                    else 0,
                     "link_precision": tp / len(links) if links else np.nan,
                     "link_recall": tp / len(truth) if truth else np.nan,
                     "interval_low_95": lo,

@@ -93,5 +93,5 @@ def summarise(lo: int, pmf: np.ndarray) -> dict[str, float]:
         "abundance_mean": float((values * pmf).sum()),
         "abundance_mode": int(values[np.argmax(pmf)]),
         "abundance_low_95": int(values[np.searchsorted(cdf, 0.025)]),
-        "abundance_high_95": int(values[min(np.searchsorted(cdf, 0.975), len(cdf) - 1)]),
+        "abundance_high_95": int(values[min(int(np.searchsorted(cdf, 0.975)), len(cdf) - 1)]),
     }
