@@ -248,3 +248,44 @@ def test_observation_model_without_footprints_keeps_the_thesis_links():
     r = aggregate(d, "exact", model=T51, observation=obs)
     assert sorted(r.individuals.detection_ids.tolist()) == [[0, 1], [2, 3], [4, 5]]
     assert len(r.rejected) == 0
+
+
+def test_track_score_gate_drops_weak_tracks():
+    d = table51_detections()
+    full = aggregate(d, "mht", model=T51, n_scan=None)
+    gated = aggregate(d, "mht", model=T51, n_scan=None, track_score_gate=0.3)
+    # S - S_new = sum dS: 0.32, 0.44, 0.44 for the true pairs; the others are negative
+    assert gated.meta["tracks"] == 6 + 3
+    assert gated.abundance == full.abundance == 3
+
+
+def test_birth_density_raster_changes_new_track_scores(tmp_path):
+    import rasterio
+    from rasterio.transform import from_origin
+
+    from reefcensus.aggregate.links import gated_links as links_of
+    from reefcensus.aggregate.observation import ObservationModel, association_weights
+
+    p = tmp_path / "rho.tif"
+    data = np.full((1, 10, 10), 0.03, dtype="float32")
+    data[0, :, 5:] = 0.3  # ten times denser east of x = 5
+    with rasterio.open(
+        p,
+        "w",
+        driver="GTiff",
+        width=10,
+        height=10,
+        count=1,
+        dtype="float32",
+        crs="EPSG:32755",
+        transform=from_origin(0, 10, 1, 1),
+    ) as ds:
+        ds.write(data)
+    det = pd.DataFrame(
+        {"detection_id": [0, 1], "timestamp": [0.0, 1.0], "x": [2.0, 8.0], "y": [5.0, 5.0]}
+    )
+    m = RandomWalkModel()
+    lk = links_of(det, m)
+    obs = ObservationModel(p_detect=0.8, false_alarms_per_image=0.02, birth_density_raster=str(p))
+    birth, _, _ = association_weights(det, lk.src, lk.dst, lk.ds, m, obs)
+    assert birth[1] - birth[0] == pytest.approx(np.log(10.0), abs=1e-5)

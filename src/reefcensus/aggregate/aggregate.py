@@ -348,6 +348,7 @@ def aggregate_mht(
     max_tracks: int = 5000,
     max_hypotheses: int = 200_000,
     max_track_length: int | None = None,
+    track_score_gate: float | None = None,
 ) -> AggregationResult:
     """The thesis MHT; the best hypothesis of each group gives the individuals."""
     model = model or RandomWalkModel()
@@ -363,6 +364,7 @@ def aggregate_mht(
             max_tracks=max_tracks,
             max_hypotheses=max_hypotheses,
             max_track_length=max_track_length,
+            track_score_gate=track_score_gate,
             group=g,
         )
         best = [list(tracks[i].detections) for i in scored[0][1]]

@@ -68,6 +68,7 @@ def track_group(
     max_tracks: int = 5000,
     max_hypotheses: int = 200_000,
     max_track_length: int | None = None,
+    track_score_gate: float | None = None,
     group: object = 0,
 ) -> tuple[list[Track], list[tuple[float, list[int]]]]:
     """Tracks and ranked hypotheses of one group.
@@ -82,6 +83,9 @@ def track_group(
         Longest track (detections) to build.  ``2`` reproduces the 16 hypotheses the thesis
         reports for Table 5.1 (without the limit there are 19: the triple D0-D1-D3 is a
         valid gated chain).
+    track_score_gate : float or None
+        Score gate on completed tracks: tracks of two or more detections with
+        ``S - S_new < track_score_gate`` are dropped (singletons always stay).
     """
     n = len(times)
     link = {(int(a), int(b)): float(s) for a, b, s in zip(src, dst, ds, strict=True)}
@@ -122,4 +126,10 @@ def track_group(
                     if times[d] <= cutoff
                 )
             ]
+    if track_score_gate is not None:
+        tracks = [
+            tr
+            for tr in tracks
+            if len(tr.detections) == 1 or tr.score - new_track_score >= track_score_gate
+        ]
     return tracks, _hypotheses(tracks, n, max_hypotheses, group)

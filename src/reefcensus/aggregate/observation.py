@@ -7,7 +7,8 @@ did not, and no way for a detection to be a false alarm.  With a detection proba
 survey's image footprints, every association becomes (reference: all detections are false
 alarms, score 0):
 
-- a detection that starts a track:  ``ln(ρ V P_D / λ) + Σ_before ln(1 - P_D p_in)``;
+- a detection that starts a track:  ``ln(ρ V P_D / λ) + Σ_before ln(1 - P_D p_in)``, with
+  ``ρ`` constant or read from a density raster at the detection (``birth_density_raster``);
 - a link j -> k:  ``dS + ln(P_D / λ) + Σ_between ln(1 - P_D p_in)``, with ``p_in`` the
   probability that the individual, on the random-walk bridge between j and k, was inside the
   footprint of each image taken in between;
@@ -45,6 +46,20 @@ class ObservationModel:
     false_alarms_per_image: float = 0.02
     footprints: pd.DataFrame | None = None
     horizon_s: float = 120.0  # images further apart in time than this are not considered
+    #: a GeoTIFF of the expected density of individuals (m^-2), e.g. from the habitat model;
+    #: new tracks are scored with its value at the detection instead of the constant density
+    birth_density_raster: str | None = None
+
+    def birth_density(self, x: np.ndarray, y: np.ndarray, default: float) -> np.ndarray:
+        if self.birth_density_raster is None:
+            return np.full(len(x), default)
+        import rasterio
+
+        with rasterio.open(self.birth_density_raster) as ds:
+            v = np.array(
+                [s[0] for s in ds.sample(zip(x, y, strict=True), masked=True)], dtype=float
+            )
+        return np.where(np.isfinite(v) & (v > 0), v, default)
 
     def _index(self):
         f = self.footprints
@@ -114,6 +129,7 @@ def association_weights(
             var = sigma2 * (b[:, 0] - tj) * (tk - b[:, 0]) / (tk - tj)
             p = _p_inside(mx, my, var, b[:, 1:])
             between[i] = np.log1p(-pd_ * np.clip(p, 0, 1 - 1e-12)).sum()
-    birth = np.log(model.density_per_m2 * V * pd_ / lam) + before
+    rho = obs.birth_density(xy[:, 0], xy[:, 1], model.density_per_m2)
+    birth = np.log(rho * V * pd_ / lam) + before
     link = ds + np.log(pd_ / lam) + between
     return birth, after, link
