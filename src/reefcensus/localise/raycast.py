@@ -4,7 +4,8 @@
 hits (or ``-1``): ``t`` (distance along the unit direction, m), ``triangle_id``, the
 barycentric coordinates of the hit and the hit point.  Misses are reported, never dropped.
 
-- ``embree``: Intel Embree through ``embreex``.  Embree works in float32, so the mesh is
+- ``embree``: Intel Embree through ``embreex``, the rays split over the cores (Embree
+  releases the GIL).  Embree works in float32, so the mesh is
   shifted to a local origin (its minimum corner) in float64 first: survey coordinates in UTM
   (~1e6 m) would otherwise lose ~0.5 m.  Embree's float32 distance is refined in float64
   against the hit triangle's plane, so hit points ``o + t d`` lie on the triangle to float64
@@ -15,8 +16,10 @@ barycentric coordinates of the hit and the hit point.  Misses are reported, neve
 
 from __future__ import annotations
 
+import os
 from abc import ABC, abstractmethod
 from dataclasses import dataclass
+from itertools import pairwise
 
 import numpy as np
 import trimesh
@@ -174,12 +177,31 @@ class EmbreeRayCaster(RayCaster):
             self.faces.astype(np.int32),
         )
 
+    #: rays per thread chunk; Embree releases the GIL, so chunks run on all cores
+    chunk_rays: int = 250_000
+
+    def _run(self, o: NDArray, d: NDArray) -> dict:
+        n = len(o)
+        workers = min(os.cpu_count() or 1, max(1, n // self.chunk_rays))
+        if workers <= 1:
+            return self._scene.run(o, d, output=1)
+        from concurrent.futures import ThreadPoolExecutor
+
+        bounds = np.linspace(0, n, workers + 1).astype(int)
+
+        def part(ab: tuple[int, int]) -> dict:
+            return self._scene.run(o[ab[0] : ab[1]], d[ab[0] : ab[1]], output=1)
+
+        with ThreadPoolExecutor(workers) as pool:
+            parts = list(pool.map(part, pairwise(bounds.tolist())))
+        return {k: np.concatenate([p[k] for p in parts]) for k in ("u", "v", "tfar", "primID")}
+
     def _cast(
         self, origins: NDArray, directions: NDArray
     ) -> tuple[NDArray[np.int64], NDArray, NDArray]:
         o = np.ascontiguousarray(origins - self.offset, dtype=np.float32)
         d = np.ascontiguousarray(directions, dtype=np.float32)
-        r = self._scene.run(o, d, output=1)
+        r = self._run(o, d)
         u = r["u"].astype(float)
         v = r["v"].astype(float)
         # Embree: hit = (1 - u - v) v0 + u v1 + v v2; t along the unit ray (float32, ~1e-7 m)
