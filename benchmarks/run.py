@@ -284,7 +284,12 @@ def bench_aggregate() -> dict:
     out["exact_lobster_seconds"] = best_of(lambda: aggregate(lob, "exact", model=model), 3)
     for n in (171, 10_000, 100_000):
         det = _walkers(n, rng)
-        secs = best_of(lambda det=det: aggregate(det, "exact", model=model, k=1), 1)
+        secs = best_of(
+            lambda det=det: aggregate(det, "exact", model=model, k=1, posterior=False), 1
+        )
+        out[f"exact_{n}_with_posterior_seconds"] = best_of(
+            lambda det=det: aggregate(det, "exact", model=model, k=1), 1
+        )
         base = best_of(lambda det=det: aggregate(det, "dbscan", eps_m=1.0, min_samples=1), 1)
         res = aggregate(det, "exact", model=model, k=1)
         out[f"exact_{n}_seconds"] = secs

@@ -182,11 +182,15 @@ def test_posterior_exact_enumeration_and_mcmc_agree():
         links.src,
         links.dst,
         links.w,
+        walk_max_links=0,
         enumerate_max=0,
         sweeps=20000,
         rng=np.random.default_rng(1),
     )
     assert how2 == "mcmc" and lo2 == 3
+    lo4, pmf4, how4 = group_abundance_pmf(6, links.src, links.dst, links.w, walk_max_links=0)
+    assert how4 == "exact" and lo4 == 3  # Murty's enumeration gives the same distribution
+    np.testing.assert_allclose(pmf4, pmf)
     np.testing.assert_allclose(pmf2[:3], pmf[:3], atol=0.02)
     lo3, total = convolve([(lo, pmf), (lo, pmf)])
     assert lo3 == 6 and summarise(lo3, total)["abundance_mean"] == pytest.approx(

@@ -310,7 +310,7 @@ def _tracker(
                 links.ds[sel],
                 links.new_track_score,
                 g,
-                sub.iloc[local],
+                lambda local=local, sub=sub: sub.iloc[local],
             )
             tracks_g, scored, n_t = found[:3]
             false_alarms += [int(det_ids[local[f]]) for f in (found[3] if len(found) > 3 else [])]
@@ -403,7 +403,7 @@ def aggregate_exact(
     use_posterior = posterior and observation is None
 
     def solve_observed(times, src, dst, ds, g, frame):
-        birth, end, link = association_weights(frame, src, dst, ds, model, observation)
+        birth, end, link = association_weights(frame(), src, dst, ds, model, observation)
         succ, alarm, score = map_with_false_alarms(len(times), src, dst, link, birth, end)
         kept = [t for t in chains(succ) if not (len(t) == 1 and alarm[t[0]])]
         return kept, [(score, kept)], len(kept), list(np.flatnonzero(alarm))

@@ -26,13 +26,52 @@ def _pmf_from(abundances: np.ndarray, weights: np.ndarray) -> tuple[int, np.ndar
     return lo, pmf / pmf.sum()
 
 
+def _matchings_pmf(
+    n: int, src: np.ndarray, dst: np.ndarray, w: np.ndarray
+) -> tuple[int, np.ndarray]:
+    """Exact pmf by walking every valid link set (each detection at most one successor and
+    one predecessor): fast for the few links of a small group."""
+    L = len(src)
+    weights = np.zeros(L + 1)  # by number of links, relative to exp(max total)
+    order = np.argsort(-w)
+    s, d, ww = src[order].tolist(), dst[order].tolist(), w[order].tolist()
+    used_s: set[int] = set()
+    used_d: set[int] = set()
+    totals: list[tuple[int, float]] = []
+
+    def walk(i: int, links: int, total: float) -> None:
+        if i == L:
+            totals.append((links, total))
+            return
+        walk(i + 1, links, total)
+        if s[i] not in used_s and d[i] not in used_d:
+            used_s.add(s[i])
+            used_d.add(d[i])
+            walk(i + 1, links + 1, total + ww[i])
+            used_s.discard(s[i])
+            used_d.discard(d[i])
+
+    walk(0, 0, 0.0)
+    top = max(t for _, t in totals)
+    for links, total in totals:
+        weights[links] += np.exp(total - top)
+    abund = n - np.arange(L + 1)
+    keep = weights > 0
+    lo = int(abund[keep].min())
+    pmf = np.zeros(int(abund[keep].max()) - lo + 1)
+    for a, wt in zip(abund[keep], weights[keep], strict=True):
+        pmf[a - lo] += wt
+    return lo, pmf / pmf.sum()
+
+
 def group_abundance_pmf(
     n: int,
     src: np.ndarray,
     dst: np.ndarray,
     w: np.ndarray,
     *,
-    enumerate_max: int = 4000,
+    walk_max_links: int = 16,
+    enumerate_max: int = 500,
     sweeps: int = 2000,
     burn_in: int = 200,
     rng: np.random.Generator | None = None,
@@ -40,6 +79,9 @@ def group_abundance_pmf(
     """``(lowest abundance, pmf, 'exact' | 'mcmc')`` of one group."""
     if len(src) == 0:
         return n, np.array([1.0]), "exact"
+    if len(src) <= walk_max_links:  # at most 2^walk_max_links link sets: walk them all
+        lo, pmf = _matchings_pmf(n, src, dst, w)
+        return lo, pmf, "exact"
     hyps = k_best(n, src, dst, w, enumerate_max + 1) if n <= 40 else []
     if 0 < len(hyps) <= enumerate_max:
         totals = np.array([s for s, _ in hyps])
