@@ -144,14 +144,14 @@ def bench_first_hit() -> dict:
     rc = make_raycaster(mesh, "embree")
     build = time.perf_counter() - t0
     rc.first_hit(o[:10], d[:10])  # warm-up
-    ours = best_of(lambda: rc.first_hit(o, d), repeats=3)
+    ours = best_of(lambda: rc.first_hit(o, d), repeats=5)
     scene = rtcore_scene.EmbreeScene()
     off = mesh.vertices.min(axis=0)
     TriangleMesh(scene, (mesh.vertices - off).astype(np.float32), mesh.faces.astype(np.int32))
     o32, d32 = (o - off).astype(np.float32), d.astype(np.float32)
     # first_hit returns distances and barycentric weights, so the like-for-like direct call
     # asks Embree for them too (output=1); the bare triangle-id call is reported beside it
-    direct = best_of(lambda: scene.run(o32, d32, output=1), repeats=3)
+    direct = best_of(lambda: scene.run(o32, d32, output=1), repeats=5)
     direct_ids = best_of(lambda: scene.run(o32, d32), repeats=3)
 
     # thesis method: for each ray, the plane + barycentric test over the triangles whose
