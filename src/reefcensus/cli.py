@@ -525,6 +525,33 @@ def experiment_accuracy(
     )
 
 
+@experiment_app.command("calibration")
+def experiment_calibration(
+    seeds: Annotated[int, typer.Option(help="lobster surveys")] = 5,
+    output: Annotated[Path, typer.Option("-o", "--output", help="output folder")] = Path(
+        "calibration"
+    ),
+    as_json: JsonFlag = False,
+) -> None:
+    """Observation-model settings (P_D, false alarms per image) against the truth: which give
+    unbiased abundance on simulated lobster surveys (true P_D 0.8, 0.02 false alarms)."""
+    from reefcensus.aggregate.experiments import calibration, write_experiment
+
+    table = calibration(seeds=tuple(range(seeds)))
+    paths = write_experiment("calibration", output, {"grid": table}, {"seeds": seeds})
+    grid = table.pivot(index="p_detect_given", columns="false_alarms_given", values="mean_error")
+    result = {"outputs": paths, "grid": table.to_dict("records")}
+    _emit(
+        result,
+        as_json,
+        [
+            "mean abundance error (rows: P_D given, columns: false alarms per image given)",
+            grid.round(2).to_string(),
+            *(f"wrote {p}" for p in paths.values()),
+        ],
+    )
+
+
 simulate_app = typer.Typer(no_args_is_help=True, help="Simulated surveys with known truth.")
 app.add_typer(simulate_app, name="simulate")
 

@@ -211,3 +211,47 @@ def write_experiment(
     (out / f"{name}.json").write_text(json.dumps(meta, indent=2, default=str))
     paths["meta"] = str(out / f"{name}.json")
     return paths
+
+
+def calibration(
+    seeds=(0, 1, 2, 3, 4),
+    p_detect=(0.6, 0.7, 0.8, 0.9),
+    false_alarms=(0.005, 0.01, 0.02, 0.04),
+    show_progress: bool = True,
+) -> pd.DataFrame:
+    """Observation-model settings against the truth on the lobster preset (true P_D 0.8,
+    0.02 false alarms per image): the mean abundance error of each (P_D, λ) given to the
+    tracker, to show which settings give unbiased counts."""
+    rows = []
+    cfg = PRESETS["lobster"]
+    sims = [simulate_point_process("lobster", seed=s) for s in seeds]
+    jobs = [(pd_, lam) for pd_ in p_detect for lam in false_alarms]
+    for pd_, lam in progress(jobs, description="calibration", enabled=show_progress):
+        errors = []
+        for sim in sims:
+            det = sim.detections
+            detected = det.loc[det["individual_id"] >= 0, "individual_id"].nunique()
+            model = RandomWalkModel(
+                sigma2_m2_per_s=cfg.sigma2_m2_per_s,
+                footprint_area_m2=cfg.footprint_x_m * cfg.footprint_y_m,
+                density_per_m2=cfg.density_per_m2 or 0.03,
+            )
+            res = aggregate(
+                det,
+                "exact",
+                model=model,
+                observation=ObservationModel(
+                    p_detect=pd_, false_alarms_per_image=lam, footprints=sim.footprints
+                ),
+            )
+            errors.append(res.abundance - detected)
+        rows.append(
+            {
+                "p_detect_given": pd_,
+                "false_alarms_given": lam,
+                "mean_error": float(np.mean(errors)),
+                "mean_abs_error": float(np.mean(np.abs(errors))),
+                "runs": len(sims),
+            }
+        )
+    return pd.DataFrame(rows)
