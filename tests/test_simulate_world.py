@@ -164,3 +164,27 @@ def test_navigation_conventions_are_recognised(world, tmp_path):
     acfr = compare_conventions(det, load_survey(acfr_toml), group="individual_id")
     assert acfr.convention[0] == "acfr-camera-xyz-extrinsic"
     assert acfr.mean_spread_m[0] < 0.002 < acfr.mean_spread_m[1]
+
+
+def test_stereo_rig_survey(tmp_path):
+    """A stereo rig: ACFR stereo.calib for both cameras, an image list; the right camera's
+    truth localises onto the same urchins as the left's."""
+    out = simulate_world(
+        tmp_path / "stereo", "tiny", seed=3, stereo_baseline_m=0.1, show_progress=False
+    )
+    folder = Path(out["outputs"]["survey"]).parent
+    survey = load_survey(folder / "survey.toml")
+    assert set(survey.cameras) == {"down", "right"} and len(survey.images) == out["images"]
+    np.testing.assert_allclose(survey.cameras["right"].t_body_from_camera, [0, 0.1, 0], atol=1e-12)
+    det = read_annotations(folder / "truth" / "boxes_coco.json").table
+    det = det[det.label == "urchin"].reset_index(drop=True)
+    centre = np.array(det["centre_uv"].tolist())
+    det["u"], det["v"] = centre[:, 0], centre[:, 1]
+    assert det.image_id.str.endswith("_R").any() and (~det.image_id.str.endswith("_R")).any()
+    loc = localise(det, survey)
+    tracks = pd.read_csv(folder / "truth" / "tracks.csv").set_index("individual_id")
+    err = np.hypot(
+        loc.x - tracks.loc[det.individual_id, "x"].to_numpy(),
+        loc.y - tracks.loc[det.individual_id, "y"].to_numpy(),
+    )
+    assert (loc.status == "hit").all() and err.max() < 0.005

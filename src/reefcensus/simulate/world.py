@@ -63,6 +63,8 @@ class WorldConfig:
     focal_px: float = 1700.0
     distortion: tuple[float, float, float, float, float] = (-0.08, 0.02, 0.0005, -0.0003, 0.0)
     nav_noise_m: float = 0.0
+    #: distance between the two cameras of a stereo rig (m, along image x); None: mono
+    stereo_baseline_m: float | None = None
     quadrat_m: float = 5.0
     crs: str = "EPSG:32755"
     origin_latitude: float = -14.6880
@@ -462,7 +464,28 @@ def simulate_world(
     images = path.copy()
     images["x"] += x0
     images["y"] += y0
-    R, centres = camera_poses(images, {"down": camera})
+    cameras = {"down": camera}
+    frames = images
+    if cfg.stereo_baseline_m:
+        right = camera.with_extrinsic(
+            camera.R_body_from_camera, camera.R_body_from_camera @ [cfg.stereo_baseline_m, 0, 0]
+        )
+        cameras["right"] = Camera(
+            camera_id="right",
+            width=right.width,
+            height=right.height,
+            K=right.K,
+            distortion=right.distortion,
+            R_body_from_camera=right.R_body_from_camera,
+            t_body_from_camera=right.t_body_from_camera,
+        )
+        right_rows = images.assign(
+            camera_id="right",
+            image_id=images["image_id"] + "_R",
+            path=images["path"].str.replace(".png", "_R.png", regex=False),
+        )
+        frames = pd.concat([images, right_rows], ignore_index=True)
+    R, centres = camera_poses(frames, cameras)
     import trimesh
 
     caster = make_raycaster(trimesh.Trimesh(world_verts, faces, process=False))
@@ -483,22 +506,24 @@ def simulate_world(
         np.arange(camera.width, dtype=float), np.arange(camera.height, dtype=float)
     )
     pix = np.column_stack([uu.ravel(), vv.ravel()])
-    rays_c = pixel_to_ray(camera, pix)
+    rays_by_camera = {cid: pixel_to_ray(cam, pix) for cid, cam in cameras.items()}
+    frame_times = frames["timestamp"].to_numpy()
     import cv2
 
-    for k in progress(range(len(images)), description="rendering frames", enabled=show_progress):
+    for k in progress(range(len(frames)), description="rendering frames", enabled=show_progress):
+        rays_c = rays_by_camera[frames["camera_id"].iloc[k]]
         d = rays_c @ R[k].T
         hits = caster.first_hit(np.repeat(centres[k][None], len(d), 0), d)
         rgb = np.zeros((len(d), 3))
         h = hits.hit
-        rgb[h] = shade(hits.point[h], hits.triangle_id[h], times[k])
+        rgb[h] = shade(hits.point[h], hits.triangle_id[h], frame_times[k])
         rng_m = np.where(h, hits.t, 20.0)[:, None]
         cos = rays_c[:, 2:3]
         light = np.clip(cos**3 * (cfg.altitude_m / rng_m) ** 2 * 1.15, 0, 1.3)
         trans = np.exp(-ATTENUATION * 2 * rng_m)  # down to the seafloor and back
         img = rgb * trans * light + WATER * (1 - np.exp(-0.08 * rng_m))
         img = np.clip(img, 0, 255).astype(np.uint8).reshape(camera.height, camera.width, 3)
-        cv2.imwrite(str(out / images["path"].iloc[k]), img[..., ::-1])
+        cv2.imwrite(str(out / frames["path"].iloc[k]), img[..., ::-1])
 
     # orthomosaic: nearest frame centre, rendered without the water column
     mres = cfg.mosaic_resolution_m
@@ -546,7 +571,7 @@ def simulate_world(
         ["individual_id", "label", "timestamp", "x", "y", "z", "size_m", "heading"]
     ]
     tracks.to_csv(out / "truth" / "tracks.csv", index=False, float_format="%.6f")
-    coco = _truth_boxes(images, camera, R, centres, urchins_w, lob_w, caster)
+    coco = _truth_boxes(frames, cameras, R, centres, urchins_w, lob_w, caster)
     (out / "truth" / "boxes_coco.json").write_text(json.dumps(coco, indent=1))
     q = cfg.quadrat_m
     nq = int(np.ceil(cfg.size_m / q))
@@ -577,14 +602,28 @@ def simulate_world(
         [(x0 + a, y0 + b, x0 + c, y0 + d, z) for a, b, c, d, z in terrain.slabs],
         columns=["xmin", "ymin", "xmax", "ymax", "z"],
     ).to_csv(out / "truth" / "ledges.csv", index=False, float_format="%.6f")
-    truth_poses = images.copy()
+    truth_poses = frames.copy()
     truth_poses.to_csv(out / "truth" / "poses.csv", index=False, float_format="%.6f")
 
     nav = images.copy()
     if cfg.nav_noise_m > 0:
         nav[["x", "y"]] += rng.normal(0, cfg.nav_noise_m, (len(nav), 2))
-    _write_navigation(out, cfg, nav, crs, camera)
+    _write_navigation(out, cfg, nav, crs, camera, stereo=bool(cfg.stereo_baseline_m))
     _write_calibration(out / "camera.yaml", camera)
+    camera_toml = 'id = "down"\ncalibration = "camera.yaml"\n'
+    images_toml = 'directory = "."\n'
+    if cfg.stereo_baseline_m:
+        _write_stereo_calib(out / "stereo.calib", camera, cfg.stereo_baseline_m)
+        frames[["path", "timestamp", "camera_id"]].to_csv(
+            out / "images.csv", index=False, float_format="%.3f"
+        )
+        camera_toml = (
+            'id = "down"\ncalibration = "stereo.calib"\nname = "LEFT"\n\n'
+            '[[cameras]]\nid = "right"\ncalibration = "stereo.calib"\n'
+            'name = "RIGHT"\n'
+        )
+        images_toml = 'list = "images.csv"\ndirectory = "."\n'
+
     toml = out / "survey.toml"
     toml.write_text(
         f'''# reefcensus simulated survey (preset {preset if isinstance(preset, str) else "custom"},
@@ -603,12 +642,9 @@ path = "navigation.csv"
 format = "oplab"
 
 [[cameras]]
-id = "down"
-calibration = "camera.yaml"
-
+{camera_toml}
 [images]
-directory = "."
-''',
+{images_toml}''',
         encoding="utf-8",
     )
     (out / "simulation.json").write_text(
@@ -623,7 +659,7 @@ directory = "."
         )
     )
     return {
-        "images": len(images),
+        "images": len(frames),
         "individuals": int(tracks["individual_id"].nunique()),
         "urchins": len(urchins),
         "lobsters": int(lobsters["individual_id"].nunique()),
@@ -640,7 +676,7 @@ directory = "."
     }
 
 
-def _truth_boxes(images, camera, R, centres, urchins, lobsters, caster) -> dict:
+def _truth_boxes(images, cameras, R, centres, urchins, lobsters, caster) -> dict:
     """COCO boxes of every individual whose centre is visible (in the image, unoccluded)."""
     cats = {URCHIN: 1, LOBSTER: 2}
     coco = {
@@ -650,6 +686,7 @@ def _truth_boxes(images, camera, R, centres, urchins, lobsters, caster) -> dict:
     }
     ring = np.linspace(0, 2 * np.pi, 12, endpoint=False)
     for k, im in enumerate(images.itertuples(index=False)):
+        camera = cameras[im.camera_id]
         coco["images"].append(
             {"id": k + 1, "file_name": im.path, "width": camera.width, "height": camera.height}
         )
@@ -697,7 +734,9 @@ def _truth_boxes(images, camera, R, centres, urchins, lobsters, caster) -> dict:
     return coco
 
 
-def _write_navigation(out: Path, cfg: WorldConfig, nav: pd.DataFrame, crs, camera: Camera) -> None:
+def _write_navigation(
+    out: Path, cfg: WorldConfig, nav: pd.DataFrame, crs, camera: Camera, *, stereo: bool = False
+) -> None:
     """oplab CSV (vehicle angles, true north) and ACFR stereo_pose_est.data (camera angles)."""
     from scipy.spatial.transform import Rotation
 
@@ -738,7 +777,8 @@ def _write_navigation(out: Path, cfg: WorldConfig, nav: pd.DataFrame, crs, camer
             fh.write(
                 f"{i} {r.timestamp:.3f} {lat[i]:.10f} {lon[i]:.10f} {north[i]:.5f} "
                 f"{east[i]:.5f} {depth[i]:.5f} {xyz[i, 0]:.8f} {xyz[i, 1]:.8f} "
-                f"{xyz[i, 2]:.8f} {Path(r.path).name} {Path(r.path).name} "
+                f"{xyz[i, 2]:.8f} {Path(r.path).name} "
+                f"{Path(r.path).name.replace('.png', '_R.png') if stereo else Path(r.path).name} "
                 f"{r.altitude:.5f} 1.5 0\n"
             )
 
@@ -754,4 +794,29 @@ def _write_calibration(path: Path, camera: Camera) -> None:
         "distortion_coefficients: !!opencv-matrix\n   rows: 1\n   cols: 5\n   dt: d\n"
         f"   data: [ {', '.join(repr(float(v)) for v in d)} ]\n",
         encoding="utf-8",
+    )
+
+
+def _write_stereo_calib(path: Path, camera: Camera, baseline_m: float) -> None:
+    """ACFR ``stereo.calib``: both cameras with the same intrinsics; the right one
+    ``baseline_m`` along the left camera's x axis (``X_left = R X_right + t``)."""
+    k = camera.K
+    blocks = []
+    for name, t in (("LEFT", 0.0), ("RIGHT", baseline_m)):
+        blocks.append(
+            "\n".join(
+                [
+                    name,
+                    f"{camera.width} {camera.height}",
+                    *(" ".join(repr(float(v)) for v in row) for row in k),
+                    " ".join(repr(float(v)) for v in camera.distortion[:4]),
+                    "1 0 0",
+                    "0 1 0",
+                    "0 0 1",
+                    f"{t!r} 0 0",
+                ]
+            )
+        )
+    path.write_text(
+        "% reefcensus simulated stereo rig\n" + "\n".join(blocks) + "\n", encoding="utf-8"
     )
