@@ -174,6 +174,7 @@ def test_simulate_survey_then_info(tmp_path):
         assert key in out
     info = json.loads(run("info", out["outputs"]["survey"], "--json").stdout)
     assert info["images"] == out["images"] == info["image_files_found"]
+    assert [c["camera_id"] for c in info["cameras"]] == ["down", "right"]
 
 
 def test_aggregate_preset_table51():

@@ -598,6 +598,9 @@ def simulate_survey(
     output: Annotated[Path, typer.Option("-o", "--output", help="output folder")] = Path(
         "simulated-survey"
     ),
+    stereo_baseline: Annotated[
+        float | None, typer.Option(help="render a stereo rig with this baseline (m); default mono")
+    ] = None,
     as_json: JsonFlag = False,
 ) -> None:
     """Render a synthetic reef survey (images, navigation, calibration, mesh, mosaic, DEM and
@@ -606,7 +609,8 @@ def simulate_survey(
 
     if preset not in PRESETS:
         _fail(ReefcensusError(f"unknown preset {preset!r}; choose one of {sorted(PRESETS)}"))
-    result = simulate_world(output, preset, seed=seed)
+    overrides = {"stereo_baseline_m": stereo_baseline} if stereo_baseline else {}
+    result = simulate_world(output, preset, seed=seed, **overrides)
     _emit(
         result,
         as_json,
