@@ -167,8 +167,19 @@ def test_simulate_detections(tmp_path):
 
 
 def test_simulate_survey_then_info(tmp_path):
-    r = run("simulate", "survey", "--preset", "tiny", "--seed", "2", "-o", tmp_path / "s",
-            "--stereo-baseline", "0.12", "--json")
+    r = run(
+        "simulate",
+        "survey",
+        "--preset",
+        "tiny",
+        "--seed",
+        "2",
+        "-o",
+        tmp_path / "s",
+        "--stereo-baseline",
+        "0.12",
+        "--json",
+    )
     assert r.exit_code == 0, r.output
     out = json.loads(r.stdout)
     for key in ("detections", "individuals", "images", "outputs"):
