@@ -609,7 +609,7 @@ def simulate_survey(
 
     if preset not in PRESETS:
         _fail(ReefcensusError(f"unknown preset {preset!r}; choose one of {sorted(PRESETS)}"))
-    overrides = {"stereo_baseline_m": stereo_baseline} if stereo_baseline else {}
+    overrides: dict[str, Any] = {"stereo_baseline_m": stereo_baseline} if stereo_baseline else {}
     result = simulate_world(output, preset, seed=seed, **overrides)
     _emit(
         result,
