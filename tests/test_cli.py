@@ -219,7 +219,7 @@ def test_aggregate_a_localised_table(tmp_path):
     assert r.exit_code == 0, r.output
     out = json.loads(r.stdout)
     ind = gpd.read_file(tmp_path / "ind.gpkg", layer="individuals")
-    assert len(ind) == out["abundance"]
+    assert len(ind) == out["abundance"] and ind.crs.to_epsg() == 32755
     assign = pd.read_csv(tmp_path / "ind_assignments.csv")
     assert sorted(assign.detection_id) == sorted(det.detection_id)  # every detection placed
     assert (tmp_path / "h.png").read_bytes()[:4] == b"\x89PNG"

@@ -330,6 +330,10 @@ def aggregate(
         Path | None, typer.Option("-o", "--output", help="individuals .gpkg (+ CSVs beside it)")
     ] = None,
     plot: Annotated[Path | None, typer.Option(help="hypothesis score vs abundance (PNG)")] = None,
+    crs: Annotated[
+        str | None,
+        typer.Option(help="CRS of x, y for the output (default: the input GeoPackage's)"),
+    ] = None,
     as_json: JsonFlag = False,
 ) -> None:
     """Repeat detections -> individuals, with ranked hypotheses and abundance."""
@@ -405,15 +409,22 @@ def aggregate(
     out = {**summary, "best": best}
     if output is not None:
         from reefcensus.report.writers import write_geopackage
-
-        crs = None
-        if localised is not None and localised.suffix.lower() == ".gpkg":
-            import pyogrio
-
-            crs = pyogrio.read_info(localised)["crs"]
         from reefcensus.survey.crs import local_crs, parse_crs
 
-        crs_obj = parse_crs(crs) if crs else local_crs(0.0, 0.0)
+        crs_text = crs
+        if crs_text is None and localised is not None and localised.suffix.lower() == ".gpkg":
+            import pyogrio
+
+            crs_text = pyogrio.read_info(localised)["crs"]
+        if crs_text is None:
+            err.print(
+                "no --crs given: individuals are written in a local frame at (0, 0)",
+                highlight=False,
+            )
+        try:
+            crs_obj = parse_crs(crs_text) if crs_text else local_crs(0.0, 0.0)
+        except ReefcensusError as exc:
+            _fail(exc)
         ind = result.individuals.drop(columns="track")
         write_geopackage(ind, output, "individuals", crs_obj)
         result.hypotheses.to_csv(output.with_name(output.stem + "_hypotheses.csv"), index=False)
