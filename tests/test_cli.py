@@ -214,6 +214,8 @@ def test_aggregate_a_localised_table(tmp_path):
         tmp_path / "ind.gpkg",
         "--plot",
         tmp_path / "h.png",
+        "--crs",
+        "EPSG:32755",
         "--json",
     )
     assert r.exit_code == 0, r.output
