@@ -446,6 +446,144 @@ def aggregate(
     )
 
 
+def _load_surface(path: Path):
+    """``(kind, payload)``: ("mesh", (vertices, faces)) or ("dem", (array, transform, crs))."""
+    from reefcensus.survey.mesh import MESH_SUFFIXES, read_mesh
+    from reefcensus.survey.raster import open_raster
+
+    if path.suffix.lower() in MESH_SUFFIXES:
+        mesh = read_mesh(path)
+        return "mesh", (np.asarray(mesh.vertices), np.asarray(mesh.faces))
+    with open_raster(path) as ds:
+        z = ds.read(1, masked=True).astype(float).filled(np.nan)
+        return "dem", (z, ds.transform, ds.crs)
+
+
+def _window(text: str | None):
+    if text is None:
+        return None
+    try:
+        w = tuple(float(v) for v in text.split(","))
+        if len(w) != 4 or w[2] <= w[0] or w[3] <= w[1]:
+            raise ValueError
+    except ValueError:
+        raise ReefcensusError(f"--window {text!r}: expected XMIN,YMIN,XMAX,YMAX") from None
+    return w
+
+
+@app.command()
+def complexity(
+    surface: Annotated[Path, typer.Argument(help="mesh (PLY/OBJ) or DEM (GeoTIFF)")],
+    window: Annotated[str | None, typer.Option(help="XMIN,YMIN,XMAX,YMAX (default: all)")] = (None),
+    method: Annotated[str, typer.Option(help="DEM rugosity: area (Jenness) or hvar")] = "area",
+    L0: Annotated[float | None, typer.Option("--L0", help="hvar window size, m")] = None,
+    as_json: JsonFlag = False,
+) -> None:
+    """Structural complexity of a window: rugosity, height range and std, slope, fractal
+    dimension (thesis 6.2)."""
+    from reefcensus.analyse.complexity import (
+        dem_to_mesh,
+        dem_window_metrics,
+        mesh_fractal_dimension,
+        mesh_window_metrics,
+    )
+
+    try:
+        w = _window(window)
+        kind, data = _load_surface(surface)
+        if kind == "mesh":
+            v, f = data
+            result = mesh_window_metrics(v, f, w)
+            result["fractal_dimension"] = mesh_fractal_dimension(v, f, w)
+            result["method"] = "mesh"
+        else:
+            z, transform, _ = data
+            if w is not None:
+                from rasterio.windows import from_bounds
+
+                win = from_bounds(*w, transform=transform).round_offsets().round_lengths()
+                r0, c0 = int(win.row_off), int(win.col_off)
+                z = z[max(r0, 0) : r0 + int(win.height), max(c0, 0) : c0 + int(win.width)]
+            if z.size == 0 or min(z.shape) < 4:
+                raise ReefcensusError(f"{surface}: the window holds fewer than 4 x 4 cells")
+            result = dem_window_metrics(z, abs(transform.a), method=method, L0_m=L0)
+            v, f = dem_to_mesh(z, transform)
+            result["rugosity_surface_area"] = mesh_window_metrics(v, f)["rugosity"]
+    except (ReefcensusError, ValueError) as exc:
+        _fail(exc)
+    result = {k: (float(v) if isinstance(v, np.floating) else v) for k, v in result.items()}
+    _emit(result, as_json, [f"{k}: {v}" for k, v in result.items()])
+
+
+@app.command("complexity-raster")
+def complexity_raster(
+    surface: Annotated[Path, typer.Argument(help="mesh (PLY/OBJ) or DEM (GeoTIFF)")],
+    output: Annotated[Path, typer.Option("-o", "--output", help="multi-band GeoTIFF")],
+    sizes: Annotated[str, typer.Option(help="quadrat sides, m, comma separated")] = (
+        "0.6,0.8,1.0,1.2,1.4,1.6"
+    ),
+    step: Annotated[float, typer.Option(help="grid step, m")] = 0.1,
+    metric: Annotated[str, typer.Option(help="rugosity, height_range or height_std")] = (
+        "rugosity"
+    ),
+    window: Annotated[str | None, typer.Option(help="XMIN,YMIN,XMAX,YMAX (default: all)")] = (None),
+    crs: Annotated[str | None, typer.Option(help="CRS of a mesh (DEMs carry theirs)")] = None,
+    as_json: JsonFlag = False,
+) -> None:
+    """A metric on moving quadrats of several sizes, one band per size (thesis: 3 m every
+    0.5 m; 0.6-1.6 m every 0.1 m)."""
+    from rasterio.transform import from_origin
+
+    from reefcensus.analyse.complexity import bin_mesh, complexity_rasters, dem_to_mesh
+    from reefcensus.report.writers import write_band_stack
+    from reefcensus.survey.crs import parse_crs
+
+    try:
+        size_list = [float(v) for v in sizes.split(",")]
+        kind, data = _load_surface(surface)
+        if kind == "mesh":
+            v, f = data
+            out_crs = parse_crs(crs) if crs else None
+        else:
+            z, transform, ds_crs = data
+            v, f = dem_to_mesh(z, transform)
+            out_crs = parse_crs(crs) if crs else parse_crs(ds_crs.to_wkt())
+        bounds = _window(window) or (
+            float(v[:, 0].min()),
+            float(v[:, 1].min()),
+            float(v[:, 0].max()),
+            float(v[:, 1].max()),
+        )
+        bins = bin_mesh(v, f, bounds, step)
+        layers = complexity_rasters(bins, step, size_list, metric)
+        transform = from_origin(bounds[0], bounds[3], step, step)
+        write_band_stack(
+            output, layers, transform, out_crs, [f"{metric} {s:g} m quadrats" for s in size_list]
+        )
+    except (ReefcensusError, ValueError) as exc:
+        _fail(exc)
+    stats = [
+        {"size_m": s, "mean": float(np.nanmean(layer)), "max": float(np.nanmax(layer))}
+        for s, layer in zip(size_list, layers, strict=True)
+    ]
+    result = {
+        "output": str(output),
+        "metric": metric,
+        "bands": stats,
+        "width": int(layers.shape[2]),
+        "height": int(layers.shape[1]),
+    }
+    _emit(
+        result,
+        as_json,
+        [
+            f"{output}: {metric}, {len(size_list)} bands "
+            f"({layers.shape[2]} x {layers.shape[1]} cells of {step} m)",
+            *(f"  {b['size_m']:g} m: mean {b['mean']:.4f}" for b in stats),
+        ],
+    )
+
+
 experiment_app = typer.Typer(no_args_is_help=True, help="Experiments on simulated surveys.")
 app.add_typer(experiment_app, name="experiment")
 

@@ -1,1 +1,2 @@
-"""Analysis: quadrats and densities, statistics, structural complexity, MaxEnt SDM."""
+"""Analysis: structural complexity (this module), with quadrats and densities, statistics
+and the species distribution model to come."""

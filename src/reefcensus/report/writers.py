@@ -252,3 +252,38 @@ def write_darwin_core(
     with atomic_path(path) as tmp:
         out.to_csv(tmp, index=False)
     return Path(path)
+
+
+def write_band_stack(
+    path: str | PathLike[str],
+    layers: np.ndarray,
+    transform,
+    crs: CRS | None,
+    descriptions: list[str],
+    *,
+    nodata: float = np.nan,
+) -> Path:
+    """A multi-band float32 GeoTIFF (one band per layer, each with its description)."""
+    import rasterio
+
+    layers = np.asarray(layers, dtype="float32")
+    with (
+        atomic_path(path) as tmp,
+        rasterio.open(
+            tmp,
+            "w",
+            driver="GTiff",
+            width=layers.shape[2],
+            height=layers.shape[1],
+            count=layers.shape[0],
+            dtype="float32",
+            transform=transform,
+            crs=None if crs is None else crs.to_wkt(),
+            nodata=nodata,
+            compress="deflate",
+        ) as ds,
+    ):
+        ds.write(layers)
+        for i, d in enumerate(descriptions, start=1):
+            ds.set_band_description(i, d)
+    return Path(path)

@@ -1,0 +1,409 @@
+"""Structural complexity of the reef (thesis 6.2): pure functions, arrays in, numbers out.
+
+From a mesh (``vertices (n, 3)``, ``faces (m, 3)``) in a window, or from a DEM grid:
+
+- surface rugosity: 3D surface area / planar area;
+- height range and height standard deviation (area-weighted over the surface);
+- slope of the plane of best fit, and the plane-of-best-fit rugosity (Friedman et al. 2012:
+  area divided by the area projected on that plane);
+- fractal dimension by the height-variation method (``H ∝ L^(3-D)``) and the area method
+  (``A(L) ∝ L^(2-D)``), as in the R package habtools;
+- DEM rugosity by the surface-area method of Jenness (2004) and by the height-variation
+  method of Torres-Pulliza et al. (2020), ``R = mean sqrt(H0^2 / (2 L0^2) + 1)``.
+"""
+
+from __future__ import annotations
+
+import warnings
+
+import numpy as np
+from numpy.typing import ArrayLike, NDArray
+
+
+# --------------------------------------------------------------------------- mesh
+def _clip(poly: NDArray, axis: int, value: float, keep_greater: bool) -> NDArray:
+    """Sutherland-Hodgman: clip a planar polygon (k, 3) by the plane ``x[axis] = value``."""
+    if len(poly) == 0:
+        return poly
+    out = []
+    inside = (poly[:, axis] >= value) if keep_greater else (poly[:, axis] <= value)
+    for i in range(len(poly)):
+        a, b = poly[i], poly[(i + 1) % len(poly)]
+        ia, ib = inside[i], inside[(i + 1) % len(poly)]
+        if ia:
+            out.append(a)
+        if ia != ib:
+            t = (value - a[axis]) / (b[axis] - a[axis])
+            out.append(a + t * (b - a))
+    return np.array(out) if out else np.empty((0, 3))
+
+
+def _polygon_area(poly: NDArray) -> float:
+    if len(poly) < 3:
+        return 0.0
+    c = np.cross(poly[1:-1] - poly[0], poly[2:] - poly[0])
+    return float(0.5 * np.linalg.norm(c.sum(axis=0)))
+
+
+def clip_mesh_to_window(
+    vertices: ArrayLike, faces: ArrayLike, window: tuple[float, float, float, float]
+) -> tuple[NDArray, list[NDArray]]:
+    """The triangles inside the vertical prism over ``window`` ``(xmin, ymin, xmax, ymax)``:
+    ``(whole triangles (k, 3, 3), clipped polygons)``; the triangles crossing the border are
+    clipped exactly (Sutherland-Hodgman)."""
+    v = np.asarray(vertices, dtype=float)
+    f = np.asarray(faces)
+    x0, y0, x1, y1 = window
+    tri = v[f]
+    lo, hi = tri.min(axis=1), tri.max(axis=1)
+    touch = (hi[:, 0] >= x0) & (lo[:, 0] <= x1) & (hi[:, 1] >= y0) & (lo[:, 1] <= y1)
+    inner = touch & (lo[:, 0] >= x0) & (hi[:, 0] <= x1) & (lo[:, 1] >= y0) & (hi[:, 1] <= y1)
+    polys = []
+    for t in tri[touch & ~inner]:
+        p = _clip(t, 0, x0, True)
+        p = _clip(p, 0, x1, False)
+        p = _clip(p, 1, y0, True)
+        p = _clip(p, 1, y1, False)
+        if len(p) >= 3:
+            polys.append(p)
+    return tri[inner], polys
+
+
+def best_fit_plane(points: ArrayLike, weights: ArrayLike | None = None) -> tuple[NDArray, NDArray]:
+    """``(centroid, unit normal with positive z)`` of the least-squares plane."""
+    p = np.asarray(points, dtype=float)
+    w = np.ones(len(p)) if weights is None else np.asarray(weights, dtype=float)
+    c = (p * w[:, None]).sum(axis=0) / w.sum()
+    cov = ((p - c) * w[:, None]).T @ (p - c)
+    normal = np.linalg.eigh(cov)[1][:, 0]
+    return c, normal if normal[2] >= 0 else -normal
+
+
+def mesh_window_metrics(
+    vertices: ArrayLike, faces: ArrayLike, window: tuple[float, float, float, float] | None = None
+) -> dict:
+    """Rugosity, height range/std, slope, plane-of-best-fit rugosity in a window (default:
+    the mesh's bounding box).  Triangles straddling the window edge are clipped exactly."""
+    v = np.asarray(vertices, dtype=float)
+    if window is None:
+        window = (v[:, 0].min(), v[:, 1].min(), v[:, 0].max(), v[:, 1].max())
+    x0, y0, x1, y1 = window
+    planar = (x1 - x0) * (y1 - y0)
+    if planar <= 0:
+        raise ValueError(f"window {window} has no area")
+    whole, polys = clip_mesh_to_window(v, faces, window)
+    if len(whole) == 0 and not polys:
+        return {
+            "surface_area_m2": 0.0,
+            "planar_area_m2": planar,
+            "rugosity": np.nan,
+            "height_range": np.nan,
+            "height_std": np.nan,
+            "slope_deg": np.nan,
+            "rugosity_best_fit_plane": np.nan,
+        }
+    areas = np.concatenate(
+        [
+            0.5
+            * np.linalg.norm(
+                np.cross(whole[:, 1] - whole[:, 0], whole[:, 2] - whole[:, 0]), axis=1
+            ),
+            np.array([_polygon_area(p) for p in polys]),
+        ]
+    )
+    centroids = np.concatenate(
+        [
+            whole.mean(axis=1).reshape(-1, 3),
+            np.array([p.mean(axis=0) for p in polys]).reshape(-1, 3),
+        ]
+    )
+    zs = np.concatenate([whole[:, :, 2].ravel(), *(p[:, 2] for p in polys)])
+    area = float(areas.sum())
+    zc = centroids[:, 2]
+    mean_z = float((zc * areas).sum() / area) if area > 0 else float(zc.mean())
+    std_z = float(np.sqrt((areas * (zc - mean_z) ** 2).sum() / area)) if area > 0 else 0.0
+    _, normal = best_fit_plane(centroids, areas if area > 0 else None)
+    slope = float(np.degrees(np.arccos(np.clip(normal[2], -1, 1))))
+    projected = planar / max(normal[2], 1e-12)  # the window's area on the best-fit plane
+    return {
+        "surface_area_m2": area,
+        "planar_area_m2": planar,
+        "rugosity": area / planar,
+        "height_range": float(zs.max() - zs.min()),
+        "height_std": std_z,
+        "slope_deg": slope,
+        "rugosity_best_fit_plane": area / projected,
+    }
+
+
+# --------------------------------------------------------------------------- DEM
+def jenness_rugosity(dem: ArrayLike, resolution_m: float) -> NDArray[np.float64]:
+    """Per-cell surface-area rugosity (Jenness 2004): the eight triangles joining a cell's
+    centre to its neighbours' centres, each cut to the part inside the cell (half of every
+    edge), summed and divided by the cell's planar area.  Edge cells are NaN."""
+    z = np.asarray(dem, dtype=float)
+    r = resolution_m
+    c = z[1:-1, 1:-1]
+    nb = {
+        (dy, dx): z[1 + dy : z.shape[0] - 1 + dy, 1 + dx : z.shape[1] - 1 + dx]
+        for dy in (-1, 0, 1)
+        for dx in (-1, 0, 1)
+        if (dy, dx) != (0, 0)
+    }
+    ring = [(-1, -1), (-1, 0), (-1, 1), (0, 1), (1, 1), (1, 0), (1, -1), (0, -1)]
+
+    def half(a, b, planar):
+        return 0.5 * np.sqrt(planar**2 + (a - b) ** 2)
+
+    total = np.zeros_like(c)
+    for i in range(8):
+        p, q = ring[i], ring[(i + 1) % 8]
+        dp = r * np.hypot(*p)
+        dq = r * np.hypot(*q)
+        a = half(c, nb[p], dp)
+        b = half(c, nb[q], dq)
+        e = half(nb[p], nb[q], r)  # neighbouring ring cells are one cell apart
+        s = (a + b + e) / 2
+        total += np.sqrt(np.clip(s * (s - a) * (s - b) * (s - e), 0, None))
+    out = np.full(z.shape, np.nan)
+    out[1:-1, 1:-1] = total / (r * r)
+    return out
+
+
+def hvar_rugosity(dem: ArrayLike, resolution_m: float, L0_m: float) -> float:
+    """Height-variation rugosity (Torres-Pulliza et al. 2020): ``mean sqrt(H0^2/(2 L0^2)+1)``
+    over non-overlapping L0 x L0 windows, ``H0`` the height range in each."""
+    H, L = window_height_ranges(dem, resolution_m, L0_m)
+    return float(np.nanmean(np.sqrt(H**2 / (2 * L**2) + 1)))
+
+
+def window_height_ranges(dem: ArrayLike, resolution_m: float, L_m: float) -> tuple[NDArray, float]:
+    """Height ranges in non-overlapping windows of about ``L_m``, and the extent those
+    ranges span: ``(k - 1) * resolution`` for ``k`` cell centres (so a plane of slope ``s``
+    gives ``H = s L`` exactly)."""
+    z = np.asarray(dem, dtype=float)
+    k = max(2, round(L_m / resolution_m))
+    ny, nx = z.shape[0] // k, z.shape[1] // k
+    if ny == 0 or nx == 0:
+        raise ValueError(f"window {L_m} m is larger than the DEM")
+    blocks = z[: ny * k, : nx * k].reshape(ny, k, nx, k)
+    with warnings.catch_warnings():  # windows with no data give NaN, on purpose
+        warnings.simplefilter("ignore", RuntimeWarning)
+        H = (np.nanmax(blocks, axis=(1, 3)) - np.nanmin(blocks, axis=(1, 3))).ravel()
+    return H, (k - 1) * resolution_m
+
+
+def fractal_dimension_hvar(
+    dem: ArrayLike, resolution_m: float, scales_m: ArrayLike | None = None
+) -> float:
+    """Height-variation fractal dimension: ``D = 3 - b``, ``b`` the slope of log mean height
+    range against log window size."""
+    z = np.asarray(dem, dtype=float)
+    extent = min(z.shape) * resolution_m
+    L = np.asarray(
+        scales_m if scales_m is not None else extent / 2.0 ** np.arange(1, 6), dtype=float
+    )
+    L = L[L >= 2 * resolution_m]
+    pairs = [window_height_ranges(z, resolution_m, s) for s in L]
+    H = np.array([np.nanmean(h) for h, _ in pairs])
+    Le = np.array([e for _, e in pairs])
+    ok = H > 0
+    b = np.polyfit(np.log(Le[ok]), np.log(H[ok]), 1)[0]
+    return float(3 - b)
+
+
+def dem_surface_area(dem: ArrayLike, resolution_m: float) -> float:
+    """Surface area of the DEM's triangulated surface (two triangles per 2 x 2 cell-centre
+    quad)."""
+    z = np.asarray(dem, dtype=float)
+    r = resolution_m
+    a, b, c, d = z[:-1, :-1], z[:-1, 1:], z[1:, :-1], z[1:, 1:]
+    n1 = np.stack([-(b - a) * r, -(c - a) * r, np.full(a.shape, r * r)], axis=-1)
+    n2 = np.stack([-(d - c) * r, -(d - b) * r, np.full(a.shape, r * r)], axis=-1)
+    return float(np.nansum(np.linalg.norm(n1, axis=-1) + np.linalg.norm(n2, axis=-1)) / 2)
+
+
+def fractal_dimension_area(dem: ArrayLike, resolution_m: float, factors=(1, 2, 4, 8)) -> float:
+    """Area fractal dimension: ``D = 2 - b``, ``b`` the slope of log surface area against log
+    resolution (the DEM resampled by block means)."""
+    z = np.asarray(dem, dtype=float)
+    res, areas = [], []
+    for f in factors:
+        ny, nx = z.shape[0] // f, z.shape[1] // f
+        if ny < 3 or nx < 3:
+            break
+        zz = z[: ny * f, : nx * f].reshape(ny, f, nx, f).mean(axis=(1, 3))
+        res.append(resolution_m * f)
+        areas.append(
+            dem_surface_area(zz, resolution_m * f) / ((ny - 1) * (nx - 1) * (resolution_m * f) ** 2)
+        )
+    b = np.polyfit(np.log(res), np.log(areas), 1)[0]
+    return float(2 - b)
+
+
+def dem_window_metrics(
+    dem: ArrayLike, resolution_m: float, *, method: str = "area", L0_m: float | None = None
+) -> dict:
+    """Rugosity (``area``: Jenness; ``hvar``: height variation at ``L0_m``), height range and
+    std, slope of the best-fit plane and fractal dimension of a DEM window."""
+    z = np.asarray(dem, dtype=float)
+    ny, nx = z.shape
+    yy, xx = np.mgrid[0:ny, 0:nx]
+    ok = np.isfinite(z)
+    pts = np.column_stack([xx[ok] * resolution_m, -yy[ok] * resolution_m, z[ok]])
+    _, normal = best_fit_plane(pts)
+    if method == "area":
+        rug = float(np.nanmean(jenness_rugosity(z, resolution_m)))
+        fd = fractal_dimension_area(z, resolution_m)
+    elif method == "hvar":
+        L0 = L0_m or max(resolution_m * 4, min(ny, nx) * resolution_m / 8)
+        rug = hvar_rugosity(z, resolution_m, L0)
+        fd = fractal_dimension_hvar(z, resolution_m)
+    else:
+        raise ValueError(f"unknown method {method!r}; choose 'area' or 'hvar'")
+    return {
+        "rugosity": rug,
+        "height_range": float(np.nanmax(z) - np.nanmin(z)),
+        "height_std": float(np.nanstd(z)),
+        "slope_deg": float(np.degrees(np.arccos(np.clip(normal[2], -1, 1)))),
+        "fractal_dimension": fd,
+        "method": method,
+    }
+
+
+# --------------------------------------------------------------------------- rasters
+RASTER_METRICS = ("rugosity", "height_range", "height_std")
+
+
+def _window_sum(sat: NDArray, k: int) -> NDArray:
+    """Sum over the k x k window centred on each cell from a summed-area table with a zero
+    first row and column; NaN where the window leaves the grid."""
+    ny, nx = sat.shape[0] - 1, sat.shape[1] - 1
+    out = np.full((ny, nx), np.nan)
+    lo = k // 2
+    hi = k - lo
+    r0, r1 = np.arange(ny) - lo, np.arange(ny) + hi
+    c0, c1 = np.arange(nx) - lo, np.arange(nx) + hi
+    rv = (r0 >= 0) & (r1 <= ny)
+    cv = (c0 >= 0) & (c1 <= nx)
+    R0, R1 = r0[rv][:, None], r1[rv][:, None]
+    C0, C1 = c0[cv][None, :], c1[cv][None, :]
+    out[np.ix_(rv, cv)] = sat[R1, C1] - sat[R0, C1] - sat[R1, C0] + sat[R0, C0]
+    return out
+
+
+def _sat(a: NDArray) -> NDArray:
+    s = np.zeros((a.shape[0] + 1, a.shape[1] + 1))
+    s[1:, 1:] = np.cumsum(np.cumsum(a, axis=0), axis=1)
+    return s
+
+
+def bin_mesh(
+    vertices: ArrayLike, faces: ArrayLike, bounds: tuple[float, float, float, float], step_m: float
+) -> dict[str, NDArray]:
+    """Per-cell sums over a ``step_m`` grid (row 0 = north): 3D area, area x z, area x z^2,
+    and the highest and lowest vertex.  Each triangle goes to the cell of its centroid, so a
+    quadrat's area is exact up to the triangles crossing its border: the error is at most
+    (triangle size / quadrat side) x 4 of the quadrat's area, well under 1 % for cm-scale
+    meshes and quadrats of 0.5 m and more."""
+    v = np.asarray(vertices, dtype=float)
+    f = np.asarray(faces)
+    x0, y0, x1, y1 = bounds
+    nx, ny = int(np.ceil((x1 - x0) / step_m)), int(np.ceil((y1 - y0) / step_m))
+    tri = v[f]
+    area = 0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1)
+    cen = tri.mean(axis=1)
+    col = np.floor((cen[:, 0] - x0) / step_m).astype(np.int64)
+    row = np.floor((y1 - cen[:, 1]) / step_m).astype(np.int64)
+    ok = (col >= 0) & (col < nx) & (row >= 0) & (row < ny)
+    flat = row[ok] * nx + col[ok]
+    out = {
+        "area": np.bincount(flat, weights=area[ok], minlength=nx * ny).reshape(ny, nx),
+        "az": np.bincount(flat, weights=(area * cen[:, 2])[ok], minlength=nx * ny).reshape(ny, nx),
+        "az2": np.bincount(flat, weights=(area * cen[:, 2] ** 2)[ok], minlength=nx * ny).reshape(
+            ny, nx
+        ),
+    }
+    vc = np.floor((v[:, 0] - x0) / step_m).astype(np.int64)
+    vr = np.floor((y1 - v[:, 1]) / step_m).astype(np.int64)
+    vok = (vc >= 0) & (vc < nx) & (vr >= 0) & (vr < ny)
+    zmax = np.full(nx * ny, -np.inf)
+    zmin = np.full(nx * ny, np.inf)
+    np.maximum.at(zmax, vr[vok] * nx + vc[vok], v[vok, 2])
+    np.minimum.at(zmin, vr[vok] * nx + vc[vok], v[vok, 2])
+    out["zmax"], out["zmin"] = zmax.reshape(ny, nx), zmin.reshape(ny, nx)
+    return out
+
+
+def complexity_rasters(
+    bins: dict[str, NDArray], step_m: float, sizes_m: ArrayLike, metric: str = "rugosity"
+) -> NDArray:
+    """A metric on moving quadrats of each size (centred on every cell), from
+    :func:`bin_mesh` sums, with summed-area tables (O(1) per quadrat).  Shape
+    ``(len(sizes), ny, nx)``; NaN where a quadrat leaves the grid or holds no surface."""
+    from scipy.ndimage import maximum_filter, minimum_filter
+
+    if metric not in RASTER_METRICS:
+        raise ValueError(f"unknown metric {metric!r}; choose one of {RASTER_METRICS}")
+    sat_a = _sat(bins["area"])
+    sat_z = _sat(bins["az"])
+    sat_z2 = _sat(bins["az2"])
+    layers = []
+    for size in np.asarray(sizes_m, dtype=float):
+        k = max(1, round(size / step_m))
+        a = _window_sum(sat_a, k)
+        if metric == "rugosity":
+            layer = a / (k * step_m) ** 2
+        elif metric == "height_std":
+            with np.errstate(invalid="ignore", divide="ignore"):
+                mean = _window_sum(sat_z, k) / a
+                layer = np.sqrt(np.clip(_window_sum(sat_z2, k) / a - mean**2, 0, None))
+        else:
+            # scipy's size-k window spans i - k//2 .. i - k//2 + k - 1, as the SAT window does
+            hi = maximum_filter(bins["zmax"], size=k, mode="constant", cval=-np.inf)
+            lw = minimum_filter(bins["zmin"], size=k, mode="constant", cval=np.inf)
+            layer = np.where(np.isfinite(a), hi - lw, np.nan)
+            layer[~np.isfinite(layer)] = np.nan
+        layer[a <= 0] = np.nan
+        layers.append(layer)
+    return np.stack(layers)
+
+
+def dem_to_mesh(dem: ArrayLike, transform) -> tuple[NDArray, NDArray]:
+    """The DEM's cell centres as a triangulated surface (two triangles per quad; cells with
+    no data leave holes)."""
+    z = np.asarray(dem, dtype=float)
+    ny, nx = z.shape
+    cols, rows = np.meshgrid(np.arange(nx) + 0.5, np.arange(ny) + 0.5)
+    x = transform.c + cols * transform.a + rows * transform.b
+    y = transform.f + cols * transform.d + rows * transform.e
+    v = np.column_stack([x.ravel(), y.ravel(), z.ravel()])
+    idx = np.arange(ny * nx).reshape(ny, nx)
+    a, b, c, d = (
+        idx[:-1, :-1].ravel(),
+        idx[:-1, 1:].ravel(),
+        idx[1:, :-1].ravel(),
+        idx[1:, 1:].ravel(),
+    )
+    f = np.concatenate([np.column_stack([a, b, d]), np.column_stack([a, d, c])])
+    good = np.isfinite(v[f][:, :, 2]).all(axis=1)
+    return v, f[good]
+
+
+def mesh_fractal_dimension(
+    vertices: ArrayLike, faces: ArrayLike, window: tuple[float, float, float, float] | None = None
+) -> float:
+    """Height-variation fractal dimension of a mesh: its highest surface sampled on a grid at
+    about the mean triangle size, then :func:`fractal_dimension_hvar`."""
+    v = np.asarray(vertices, dtype=float)
+    f = np.asarray(faces)
+    if window is None:
+        window = (v[:, 0].min(), v[:, 1].min(), v[:, 0].max(), v[:, 1].max())
+    tri = v[f]
+    mean_area = (
+        0.5 * np.linalg.norm(np.cross(tri[:, 1] - tri[:, 0], tri[:, 2] - tri[:, 0]), axis=1).mean()
+    )
+    step = max(float(np.sqrt(2 * mean_area)), 1e-6)
+    z = bin_mesh(v, f, window, step)["zmax"]
+    z[~np.isfinite(z)] = np.nan
+    return fractal_dimension_hvar(z, step)
