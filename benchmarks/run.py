@@ -302,7 +302,43 @@ def bench_aggregate() -> dict:
     return out
 
 
+def bench_complexity_rasters() -> dict:
+    """Six rugosity bands (0.6-1.6 m quadrats every 0.1 m) over 30 m x 30 m of a 2 M-triangle
+    mesh, vs clipping the mesh per quadrat (timed on 20 quadrats, scaled to all of them)."""
+    from reefcensus.analyse.complexity import bin_mesh, complexity_rasters, mesh_window_metrics
+
+    mesh = _height_field(1001)
+    v, f = np.asarray(mesh.vertices), np.asarray(mesh.faces)
+    x0, y0 = 332_010.0, 8_375_010.0
+    bounds = (x0, y0, x0 + 30, y0 + 30)
+    sizes = [0.6, 0.8, 1.0, 1.2, 1.4, 1.6]
+    t0 = time.perf_counter()
+    bins = bin_mesh(v, f, bounds, 0.1)
+    binning = time.perf_counter() - t0
+    stack = best_of(lambda: complexity_rasters(bins, 0.1, sizes, "rugosity"), 3)
+    n_quadrats = 300 * 300 * len(sizes)
+    rng = np.random.default_rng(0)
+    corners = rng.uniform(0, 28, (20, 2))
+    t0 = time.perf_counter()
+    for cx, cy in corners:
+        mesh_window_metrics(v, f, (x0 + cx, y0 + cy, x0 + cx + 1.0, y0 + cy + 1.0))
+    per_quadrat = (time.perf_counter() - t0) / len(corners)
+    ours = binning + stack
+    return {
+        "name": "complexity_rasters",
+        "triangles": len(f),
+        "quadrats": n_quadrats,
+        "binning_seconds": binning,
+        "stack_seconds": stack,
+        "seconds": ours,
+        "baseline": "mesh_window_metrics (exact clipping) per quadrat, scaled from 20",
+        "baseline_seconds": per_quadrat * n_quadrats,
+        "speedup": per_quadrat * n_quadrats / ours,
+    }
+
+
 BENCHMARKS = [
+    bench_complexity_rasters,
     bench_aggregate,
     bench_pose_interpolation,
     bench_navigation_read,
