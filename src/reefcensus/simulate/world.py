@@ -249,14 +249,19 @@ def paint_urchins(tex: np.ndarray, urchins: pd.DataFrame, res: float, size_m: fl
 
 
 # --------------------------------------------------------------------------- fauna
+def placement_weight(t: Terrain, res: float) -> np.ndarray:
+    """Relative density of fauna on the DEM grid (mean 1): rises with rugosity, never zero."""
+    rug = rugosity(t.ground, res)
+    weight = (rug - rug.min()) / (np.ptp(rug) + 1e-12) + 0.15  # sand has a few
+    return weight / weight.mean()
+
+
 def place_fauna(
     cfg: WorldConfig, t: Terrain, rng: np.random.Generator, times: np.ndarray
 ) -> tuple[pd.DataFrame, pd.DataFrame]:
     """Urchins (static) and lobster tracks, with density rising with rugosity."""
     res = cfg.dem_resolution_m
-    rug = rugosity(t.ground, res)
-    weight = (rug - rug.min()) / (np.ptp(rug) + 1e-12) + 0.15  # never zero: sand has a few
-    weight = weight / weight.mean()
+    weight = placement_weight(t, res)
     area = cfg.size_m**2
 
     def draw(density: float) -> np.ndarray:
@@ -458,6 +463,13 @@ def simulate_world(
         dem[under] = np.maximum(dem[under], sz)
     _write_geotiff(
         out / "dem.tif", dem.astype("float32"), from_origin(x0, y0 + cfg.size_m, res, res), crs
+    )
+    intensity = (placement_weight(terrain, res) * cfg.urchin_density_per_m2).astype("float32")
+    _write_geotiff(
+        out / "truth" / "urchin_intensity.tif",
+        intensity,
+        from_origin(x0, y0 + cfg.size_m, res, res),
+        crs,
     )
 
     camera = make_camera(cfg)

@@ -1,0 +1,200 @@
+"""Species distribution model (thesis 6.2.2): MaxEnt (elapid) on presences and
+pseudo-absences with raster covariates; cross-validated AUC, point-biserial correlation,
+covariate importance, and a prediction raster."""
+
+from __future__ import annotations
+
+import warnings
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+import pandas as pd
+from numpy.typing import ArrayLike, NDArray
+from scipy.spatial import cKDTree
+from scipy.stats import pointbiserialr
+from sklearn.metrics import roc_auc_score
+from sklearn.model_selection import StratifiedKFold
+
+
+def pseudo_absences(
+    presences: ArrayLike,
+    n: int | None = None,
+    *,
+    min_distance_m: float = 1.0,
+    max_distance_m: float = 3.0,
+    inside=None,
+    rng: np.random.Generator | None = None,
+    max_tries: int = 100,
+) -> NDArray[np.float64]:
+    """Random points whose nearest presence is between ``min_distance_m`` and
+    ``max_distance_m`` away (as many as presences by default); ``inside(x, y) -> bool array``
+    restricts them to the valid survey area."""
+    p = np.asarray(presences, dtype=float)
+    n = len(p) if n is None else n
+    rng = rng or np.random.default_rng(0)
+    tree = cKDTree(p)
+    out: list[NDArray] = []
+    got = 0
+    for _ in range(max_tries):
+        m = max(4 * (n - got), 16)
+        base = p[rng.integers(0, len(p), m)]
+        r = np.sqrt(rng.uniform(min_distance_m**2, max_distance_m**2, m))
+        a = rng.uniform(0, 2 * np.pi, m)
+        cand = base + np.column_stack([r * np.cos(a), r * np.sin(a)])
+        d, _ = tree.query(cand)
+        ok = (d >= min_distance_m) & (d <= max_distance_m)
+        if inside is not None:
+            ok &= np.asarray(inside(cand[:, 0], cand[:, 1]), dtype=bool)
+        out.append(cand[ok][: n - got])
+        got += len(out[-1])
+        if got >= n:
+            break
+    pts = np.concatenate(out) if out else np.empty((0, 2))
+    if len(pts) < n:
+        raise ValueError(
+            f"only {len(pts)} of {n} pseudo-absences fit the distance rules and "
+            "the valid area; relax min/max distance"
+        )
+    return pts[:n]
+
+
+def sample_rasters(paths: list[str], x: ArrayLike, y: ArrayLike) -> pd.DataFrame:
+    """Covariate values at points: one column per band (named by band description, else
+    ``file:band``); NaN where a raster has no data."""
+    import rasterio
+
+    cols: dict[str, NDArray] = {}
+    xy = list(zip(np.asarray(x, dtype=float), np.asarray(y, dtype=float), strict=True))
+    for path in paths:
+        with rasterio.open(path) as ds:
+            stacked = np.ma.stack(list(ds.sample(xy, masked=True))).astype(float)
+            vals = np.ma.filled(stacked, np.nan)
+            for b in range(ds.count):
+                name = ds.descriptions[b] or f"{path}:{b + 1}"
+                cols[name] = vals[:, b]
+    return pd.DataFrame(cols)
+
+
+@dataclass
+class SDMResult:
+    auc_mean: float
+    auc_sd: float
+    correlation: float
+    n_presence: int
+    n_absence: int
+    importance: dict[str, float]
+    model: Any = field(repr=False, default=None)
+    n_dropped_no_covariates: int = 0
+    fold_auc: list[float] = field(default_factory=list)
+
+    def summary(self) -> dict[str, Any]:
+        return {
+            "auc_mean": self.auc_mean,
+            "auc_sd": self.auc_sd,
+            "correlation": self.correlation,
+            "n_presence": self.n_presence,
+            "n_absence": self.n_absence,
+            "fold_auc": self.fold_auc,
+            "n_dropped_no_covariates": self.n_dropped_no_covariates,
+            "importance": self.importance,
+        }
+
+
+def _maxent():
+    import elapid
+
+    return elapid.MaxentModel()
+
+
+def fit_sdm(
+    covariates: pd.DataFrame, labels: ArrayLike, *, folds: int = 5, seed: int = 0
+) -> SDMResult:
+    """MaxEnt (elapid, cloglog output) with ``folds``-fold stratified cross-validation:
+    mean and sd of the AUC, the point-biserial correlation of the out-of-fold predictions
+    with presence, and permutation importance (drop in AUC) of each covariate on the final
+    model fitted to all points."""
+    x = covariates.astype(float).reset_index(drop=True)
+    y = np.asarray(labels, dtype=int)
+    keep = x.notna().all(axis=1).to_numpy()
+    x, y = x[keep].reset_index(drop=True), y[keep]
+    oof = np.zeros(len(y))
+    aucs = []
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # elapid/glmnet chatter about convergence
+        for tr, te in StratifiedKFold(folds, shuffle=True, random_state=seed).split(x, y):
+            m = _maxent()
+            m.fit(x.iloc[tr], y[tr])
+            oof[te] = m.predict(x.iloc[te])
+            aucs.append(float(roc_auc_score(y[te], oof[te])))
+        final = _maxent()
+        final.fit(x, y)
+        base = roc_auc_score(y, final.predict(x))
+        rng = np.random.default_rng(seed)
+        importance = {}
+        for col in x.columns:
+            shuffled = x.copy()
+            shuffled[col] = rng.permutation(shuffled[col].to_numpy())
+            importance[col] = float(base - roc_auc_score(y, final.predict(shuffled)))
+    r = float(pointbiserialr(y, oof)[0])
+    return SDMResult(
+        auc_mean=float(np.mean(aucs)),
+        auc_sd=float(np.std(aucs)),
+        correlation=r,
+        n_presence=int(y.sum()),
+        n_absence=int((y == 0).sum()),
+        importance=importance,
+        model=final,
+        fold_auc=aucs,
+        n_dropped_no_covariates=int((~keep).sum()),
+    )
+
+
+def predict_raster(
+    model, covariate_paths: list[str], columns: list[str], out_path: str, *, block: int = 512
+) -> str:
+    """Apply a fitted model to the covariate rasters (same grid), block by block, and write the
+    prediction GeoTIFF."""
+    import rasterio
+    from rasterio.windows import Window
+
+    from reefcensus.report.writers import atomic_path
+
+    sources = [rasterio.open(p) for p in covariate_paths]
+    try:
+        ref = sources[0]
+        profile = dict(
+            driver="GTiff",
+            width=ref.width,
+            height=ref.height,
+            count=1,
+            dtype="float32",
+            crs=ref.crs,
+            transform=ref.transform,
+            nodata=np.nan,
+            compress="deflate",
+        )
+        with atomic_path(out_path) as tmp, rasterio.open(tmp, "w", **profile) as dst:
+            for r0 in range(0, ref.height, block):
+                for c0 in range(0, ref.width, block):
+                    w = Window(c0, r0, min(block, ref.width - c0), min(block, ref.height - r0))
+                    bands = []
+                    for ds in sources:
+                        data = ds.read(window=w, masked=True).astype(float).filled(np.nan)
+                        bands.extend(data)
+                    stack = np.stack(bands).reshape(len(bands), -1).T
+                    frame = pd.DataFrame(stack, columns=columns)
+                    ok = frame.notna().all(axis=1).to_numpy()
+                    pred = np.full(len(frame), np.nan)
+                    if ok.any():
+                        with warnings.catch_warnings():
+                            warnings.simplefilter("ignore")
+                            pred[ok] = model.predict(frame[ok])
+                    dst.write(
+                        pred.reshape(int(w.height), int(w.width)).astype("float32"), 1, window=w
+                    )
+                dst.set_band_description(1, "habitat suitability (MaxEnt cloglog)")
+    finally:
+        for ds in sources:
+            ds.close()
+    return out_path
