@@ -722,6 +722,224 @@ def _plot_sdm(tif: str, presences, path: Path) -> Path:
     return path
 
 
+@app.command()
+def quadrats(
+    raster: Annotated[Path, typer.Argument(help="mosaic or DEM whose data defines the valid area")],
+    output: Annotated[Path, typer.Option("-o", "--output", help="quadrats .gpkg")],
+    grid: Annotated[float | None, typer.Option(help="regular grid of squares of this side, m")] = (
+        None
+    ),
+    random: Annotated[int | None, typer.Option(help="this many random rectangles")] = None,
+    size: Annotated[str, typer.Option(help="random rectangle WIDTHxHEIGHT, m")] = "2x25",
+    seed: Annotated[int, typer.Option(help="random seed")] = 0,
+    as_json: JsonFlag = False,
+) -> None:
+    """Virtual quadrats inside the surveyed area (a quadrat must lie wholly inside)."""
+    from reefcensus.analyse.quadrats import grid_quadrats, random_quadrats, valid_area
+    from reefcensus.survey.crs import parse_crs
+    from reefcensus.survey.raster import open_raster
+
+    try:
+        with open_raster(raster) as ds:
+            crs = parse_crs(ds.crs.to_wkt())
+        valid = valid_area(raster)
+        if (grid is None) == (random is None):
+            raise ReefcensusError("give one of --grid SIZE or --random N")
+        if grid is not None:
+            table, rejected = grid_quadrats(valid.bounds, grid, valid)
+            redrawn = len(rejected)
+        else:
+            w, h = (float(v) for v in size.lower().split("x"))
+            table, redrawn = random_quadrats(
+                valid, int(random or 0), w, h, rng=np.random.default_rng(seed)
+            )
+        import geopandas as gpd
+
+        gdf = gpd.GeoDataFrame(table, geometry="geometry", crs=crs)
+        output.parent.mkdir(parents=True, exist_ok=True)
+        gdf.to_file(output, layer="quadrats", driver="GPKG", engine="pyogrio")
+    except (ReefcensusError, ValueError) as exc:
+        _fail(exc)
+    result = {
+        "quadrats": len(table),
+        "rejected_or_redrawn": int(redrawn),
+        "valid_area_m2": float(valid.area),
+        "output": str(output),
+    }
+    _emit(
+        result,
+        as_json,
+        [
+            f"{len(table)} quadrats -> {output} ({redrawn} rejected/redrawn; "
+            f"valid area {valid.area:.1f} m^2)"
+        ],
+    )
+
+
+@app.command()
+def density(
+    quadrats_file: Annotated[Path, typer.Argument(help="quadrats .gpkg")],
+    points: Annotated[Path, typer.Argument(help="individuals or detections (.gpkg/.csv/...)")],
+    label: Annotated[str | None, typer.Option(help="keep only this label")] = None,
+    output: Annotated[Path | None, typer.Option("-o", "--output", help="densities .csv")] = None,
+    as_json: JsonFlag = False,
+) -> None:
+    """Counts and densities (m^-2) per quadrat."""
+    import geopandas as gpd
+
+    from reefcensus.analyse.quadrats import count_in_quadrats
+
+    try:
+        q = gpd.read_file(quadrats_file, layer="quadrats")
+        pts = _read_table(points)
+        if "status" in pts:
+            pts = pts[pts["status"] == "hit"]
+        if label is not None and "label" in pts:
+            pts = pts[pts["label"] == label]
+        table = count_in_quadrats(q, pts)
+    except (ReefcensusError, ValueError) as exc:
+        _fail(exc)
+    if output is not None:
+        table.to_csv(output, index=False)
+    d = table["density_per_m2"]
+    result = {
+        "quadrats": len(table),
+        "individuals": int(table["count"].sum()),
+        "density_mean": float(d.mean()),
+        "density_se": float(d.std() / np.sqrt(len(d))) if len(d) > 1 else None,
+        "output": str(output) if output else None,
+    }
+    _emit(
+        result,
+        as_json,
+        [f"{len(table)} quadrats: mean density {d.mean():.4f} m^-2 (SE {result['density_se']})"],
+    )
+
+
+@app.command()
+def stats(
+    table: Annotated[Path, typer.Argument(help="per-quadrat table (.csv)")],
+    value: Annotated[str, typer.Option(help="column to analyse")] = "density_per_m2",
+    site: Annotated[str | None, typer.Option(help="site column (ANOVA, summaries)")] = None,
+    year: Annotated[str | None, typer.Option(help="year column (ANOVA, summaries)")] = None,
+    automated: Annotated[str | None, typer.Option(help="automated count column")] = None,
+    manual: Annotated[str | None, typer.Option(help="manual count column")] = None,
+    output: Annotated[
+        Path | None, typer.Option("-o", "--output", help="folder for tables and the trend plot")
+    ] = None,
+    as_json: JsonFlag = False,
+) -> None:
+    """Mean and SE per site and year, automated vs manual (paired t-test), and a two-way
+    Site x Year ANOVA (thesis 4.5.3), with the trend plot (thesis Fig. 4.8)."""
+    from reefcensus.analyse.quadrats import anova_site_year, compare_counts, mean_se
+
+    try:
+        df = _read_table(table)
+        result: dict[str, Any] = {}
+        lines = []
+        if automated and manual:
+            result["automated_vs_manual"] = compare_counts(df[automated], df[manual])
+            c = result["automated_vs_manual"]
+            lines.append(
+                f"automated vs manual: mean error {c['mean_error']:.3f}, paired t "
+                f"{c['t']:.3f}, p {c['p']:.3g} (n {c['n']})"
+            )
+        if site and year:
+            summary = mean_se(df, value, [site, year])
+            aov = anova_site_year(df, value, site, year)
+            result["summary"] = summary.to_dict("records")
+            result["anova"] = aov.reset_index().rename(columns={"index": "term"}).to_dict("records")
+            lines += [summary.to_string(index=False), aov.to_string()]
+            if output is not None:
+                output.mkdir(parents=True, exist_ok=True)
+                summary.to_csv(output / "summary.csv", index=False)
+                aov.to_csv(output / "anova.csv")
+                result["plot"] = str(_plot_trend(summary, site, year, output / "trend.png"))
+        if not result:
+            raise ReefcensusError(
+                "nothing to do: give --site and --year, or --automated and --manual"
+            )
+    except (ReefcensusError, ValueError, KeyError) as exc:
+        _fail(exc if isinstance(exc, ReefcensusError) else ReefcensusError(f"{table}: {exc}"))
+    _emit(result, as_json, lines)
+
+
+def _plot_trend(summary, site: str, year: str, path: Path) -> Path:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6, 4), dpi=110)
+    for name, g in summary.groupby(site):
+        g = g.sort_values(year)
+        ax.errorbar(
+            g[year].astype(str), g["mean"], yerr=g["se"], capsize=3, marker="o", label=str(name)
+        )
+    ax.set_xlabel(year)
+    ax.set_ylabel("mean (+/- 1 SE)")
+    ax.legend(title=site)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+    return path
+
+
+@app.command("presence-vs-random")
+def presence_random(
+    raster: Annotated[Path, typer.Argument(help="complexity raster (bands = metrics/sizes)")],
+    points: Annotated[Path, typer.Argument(help="presences with x, y")],
+    min_distance: Annotated[
+        float, typer.Option(help="random points at least this far from a presence, m")
+    ] = 0.5,
+    seed: Annotated[int, typer.Option(help="random seed")] = 0,
+    output: Annotated[
+        Path | None, typer.Option("-o", "--output", help="folder for the table and plot")
+    ] = None,
+    as_json: JsonFlag = False,
+) -> None:
+    """Complexity at presences vs random points, Welch's t-test per band (thesis Fig. 6.1)."""
+    from reefcensus.analyse.quadrats import presence_vs_random
+
+    try:
+        pts = _read_table(points)
+        xy = pts[["x", "y"]].to_numpy(float)
+        table = presence_vs_random(
+            str(raster),
+            xy[np.isfinite(xy).all(axis=1)],
+            min_distance_m=min_distance,
+            rng=np.random.default_rng(seed),
+        )
+    except (ReefcensusError, ValueError) as exc:
+        _fail(exc)
+    result: dict[str, Any] = {"tests": table.to_dict("records")}
+    if output is not None:
+        output.mkdir(parents=True, exist_ok=True)
+        table.to_csv(output / "presence_vs_random.csv", index=False)
+        result["plot"] = str(_plot_presence_random(table, output / "presence_vs_random.png"))
+    _emit(result, as_json, [table.to_string(index=False)])
+
+
+def _plot_presence_random(table, path: Path) -> Path:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    pres, rand = table.attrs["values"]
+    cols = list(pres.columns)
+    fig, axes = plt.subplots(1, len(cols), figsize=(3.2 * len(cols), 3), dpi=110, squeeze=False)
+    for ax, c in zip(axes[0], cols, strict=True):
+        ax.hist(rand[c].dropna(), bins=20, alpha=0.6, density=True, label="random")
+        ax.hist(pres[c].dropna(), bins=20, alpha=0.6, density=True, label="presence")
+        ax.set_title(c, fontsize=8)
+    axes[0][0].legend()
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+    return path
+
+
 experiment_app = typer.Typer(no_args_is_help=True, help="Experiments on simulated surveys.")
 app.add_typer(experiment_app, name="experiment")
 
