@@ -940,6 +940,59 @@ def _plot_presence_random(table, path: Path) -> Path:
     return path
 
 
+@app.command("run")
+def run_cmd(
+    survey: Annotated[Path, typer.Argument(help="survey.toml")],
+    output: Annotated[Path, typer.Option("-o", "--output", help="output folder")] = Path(
+        "reefcensus-run"
+    ),
+    config: Annotated[Path | None, typer.Option(help="pipeline.toml")] = None,
+    detections: Annotated[
+        Path | None, typer.Option(help="detections file (overrides the config)")
+    ] = None,
+    workers: Annotated[int | None, typer.Option(help="local dask workers for localisation")] = (
+        None
+    ),
+    scheduler: Annotated[str | None, typer.Option(help="dask.distributed scheduler address")] = (
+        None
+    ),
+    as_json: JsonFlag = False,
+) -> None:
+    """Run the pipeline on a survey (resumes an interrupted run in the same folder)."""
+    from reefcensus.pipeline.run import load_pipeline_config, run_pipeline
+
+    try:
+        cfg, cfg_dir = load_pipeline_config(config)
+        if detections is not None:
+            cfg.detections.path = detections.resolve()
+        if workers is not None:
+            cfg.localise.workers = workers
+        if scheduler is not None:
+            cfg.localise.scheduler = scheduler
+        record = run_pipeline(survey, output, cfg, config_dir=cfg_dir)
+    except ReefcensusError as exc:
+        _fail(exc)
+    lines = [f"report: {output / 'report.html'}"]
+    for label, s in record["summary"].items():
+        interval = (
+            f" (95 % {s['abundance_low_95']}-{s['abundance_high_95']})"
+            if "abundance_low_95" in s
+            else ""
+        )
+        lines.append(f"{label}: {s['abundance']} individuals by {s['method']}{interval}")
+    dens = record["stages"].get("quadrats", {}).get("density_mean", {})
+    lines += [f"{k}: mean density {v:.3f} m^-2" for k, v in dens.items()]
+    _emit(
+        {
+            "summary": record["summary"],
+            "stages": record["stages"],
+            "report": str(output / "report.html"),
+        },
+        as_json,
+        lines,
+    )
+
+
 experiment_app = typer.Typer(no_args_is_help=True, help="Experiments on simulated surveys.")
 app.add_typer(experiment_app, name="experiment")
 

@@ -1,0 +1,5 @@
+"""The pipeline: ``reefcensus run`` chains the stages, records what it did, and resumes."""
+
+from reefcensus.pipeline.run import PipelineConfig, run_pipeline
+
+__all__ = ["PipelineConfig", "run_pipeline"]

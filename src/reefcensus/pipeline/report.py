@@ -1,0 +1,193 @@
+"""The run's HTML report and its figures (PNG beside it)."""
+
+from __future__ import annotations
+
+import html
+import json
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+
+def _raster_figure(tif: Path, path: Path, title: str, label: str, points=None) -> Path:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import rasterio
+
+    with rasterio.open(tif) as ds:
+        data = ds.read(1, masked=True)
+        b = ds.bounds
+    fig, ax = plt.subplots(figsize=(6, 5), dpi=100)
+    im = ax.imshow(data, extent=(b.left, b.right, b.bottom, b.top), cmap="viridis")
+    if points is not None and len(points):
+        ax.scatter(points[:, 0], points[:, 1], s=6, c="w", edgecolors="k", linewidths=0.3)
+    fig.colorbar(im, ax=ax, label=label)
+    ax.set_title(title)
+    ax.ticklabel_format(useOffset=False, style="plain")
+    ax.tick_params(axis="x", labelrotation=30)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+    return path
+
+
+def _individuals_figure(
+    survey, individuals: pd.DataFrame, localised: pd.DataFrame, path: Path
+) -> Path:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from rasterio.enums import Resampling
+
+    from reefcensus.survey.raster import open_raster
+
+    fig, ax = plt.subplots(figsize=(7, 6), dpi=100)
+    if survey.mosaic_path is not None:
+        with open_raster(survey.mosaic_path) as ds:
+            s = max(1.0, max(ds.width, ds.height) / 800)
+            data = ds.read(
+                [1, 2, 3],
+                out_shape=(3, int(ds.height / s), int(ds.width / s)),
+                resampling=Resampling.average,
+            )
+            b = ds.bounds
+        ax.imshow(np.moveaxis(data, 0, -1), extent=(b.left, b.right, b.bottom, b.top))
+    hit = localised[localised["status"] == "hit"]
+    colours = {"urchin": "cyan", "lobster": "orange"}
+    for label, g in hit.groupby("label"):
+        ax.scatter(
+            g["x"], g["y"], s=4, alpha=0.5, c=colours.get(label, "w"), label=f"{label} detections"
+        )
+    for label, g in individuals.groupby("label"):
+        ax.scatter(
+            g["x"],
+            g["y"],
+            s=30,
+            facecolors="none",
+            edgecolors=colours.get(label, "w"),
+            label=f"{label} individuals ({len(g)})",
+        )
+    ax.legend(loc="upper right", fontsize=7)
+    ax.set_title("localised detections and individuals")
+    ax.ticklabel_format(useOffset=False, style="plain")
+    ax.tick_params(axis="x", labelrotation=30)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+    return path
+
+
+def write_report(out: Path, survey, record: dict) -> Path:
+    from reefcensus.report.figures import plot_hypotheses, plot_survey_overview
+
+    figs: dict[str, Path] = {}
+    figs["Survey: the vehicle's track over the mosaic"] = plot_survey_overview(
+        survey, out / "fig_overview.png"
+    )
+    individuals = pd.read_parquet(out / "individuals.parquet")
+    localised = pd.read_parquet(out / "localised.parquet")
+    figs["Localised detections and individuals"] = _individuals_figure(
+        survey, individuals, localised, out / "fig_individuals.png"
+    )
+    hyp = pd.read_csv(out / "hypotheses.csv")
+    if len(hyp):
+        figs["Hypothesis score against abundance (thesis Fig. 5.15)"] = plot_hypotheses(
+            hyp, out / "fig_hypotheses.png"
+        )
+    if (out / "complexity.tif").exists():
+        figs["Rugosity (smallest quadrats)"] = _raster_figure(
+            out / "complexity.tif", out / "fig_complexity.png", "rugosity", "rugosity"
+        )
+    if (out / "sdm_prediction.tif").exists():
+        label = record["config"].get("sdm", {}) or {}
+        pts = (
+            individuals
+            if not label.get("label")
+            else individuals[individuals["label"] == label["label"]]
+        )
+        figs["Species distribution model (MaxEnt)"] = _raster_figure(
+            out / "sdm_prediction.tif",
+            out / "fig_sdm.png",
+            "habitat suitability",
+            "suitability (cloglog)",
+            pts[["x", "y"]].to_numpy(float),
+        )
+    rows = []
+    for name, info in record["stages"].items():
+        rows.append(
+            f"<tr><td>{html.escape(name)}</td><td>{info.get('rows_in', '')}</td>"
+            f"<td>{info.get('rows_out', '')}</td><td>{info.get('rejected', '')}</td>"
+            f"<td>{info.get('seconds', 0):.1f}</td>"
+            f"<td>{'yes' if info.get('resumed') else ''}</td></tr>"
+        )
+    by_label = record["stages"].get("aggregate", {}).get("by_label", {})
+    truth = _truth_counts(Path(record["survey"]).parent)
+    abundance = []
+    for label, s in by_label.items():
+        interval = (
+            f"{s['abundance_low_95']}–{s['abundance_high_95']}" if "abundance_low_95" in s else "–"
+        )
+        abundance.append(
+            f"<tr><td>{html.escape(label)}</td><td>{s['method']}</td>"
+            f"<td>{s['abundance']}</td><td>{interval}</td>"
+            f"<td>{truth.get(label, '–')}</td></tr>"
+        )
+    dens = ""
+    if (out / "densities.csv").exists():
+        d = pd.read_csv(out / "densities.csv")
+        if len(d):
+            g = d.groupby("label")["density_per_m2"].agg(["mean", "std", "count"])
+            g["se"] = g["std"] / np.sqrt(g["count"])
+            dens = "".join(
+                f"<tr><td>{html.escape(str(k))}</td><td>{r['mean']:.3f}</td>"
+                f"<td>{r['se']:.3f}</td><td>{int(r['count'])}</td></tr>"
+                for k, r in g.iterrows()
+            )
+    sdm = record["stages"].get("sdm", {})
+    sdm_line = (
+        f"<p>MaxEnt: cross-validated AUC {sdm['auc_mean']:.3f} ± {sdm['auc_sd']:.3f}, "
+        f"point-biserial r {sdm['correlation']:.3f} ({sdm['n_presence']} presences)"
+        "</p>"
+        if "auc_mean" in sdm
+        else ""
+    )
+    figures = "".join(
+        f"<figure><img src='{p.name}' alt='{html.escape(t)}'>"
+        f"<figcaption>{html.escape(t)}</figcaption></figure>"
+        for t, p in figs.items()
+    )
+    page = f"""<!doctype html><html><head><meta charset="utf-8">
+<title>reefcensus report: {html.escape(survey.name)}</title>
+<style>body{{font-family:sans-serif;max-width:1000px;margin:auto;padding:1em}}
+table{{border-collapse:collapse}}td,th{{border:1px solid #ccc;padding:4px 8px}}
+figure{{display:inline-block;margin:0.5em;max-width:480px}}img{{max-width:100%}}</style>
+</head><body><h1>{html.escape(survey.name)}</h1>
+<h2>Abundance</h2><table><tr><th>label</th><th>method</th><th>individuals</th>
+<th>95 % interval</th><th>truth (simulated surveys)</th></tr>{"".join(abundance)}</table>
+<h2>Densities per quadrat (individuals m<sup>-2</sup>)</h2><table><tr><th>label</th>
+<th>mean</th><th>SE</th><th>quadrats</th></tr>{dens}</table>{sdm_line}
+<h2>Figures</h2>{figures}
+<h2>Stages</h2><table><tr><th>stage</th><th>rows in</th><th>rows out</th><th>rejected</th>
+<th>seconds</th><th>resumed</th></tr>{"".join(rows)}</table>
+<p>Configuration, versions and seeds: <a href="run.json">run.json</a>.</p></body></html>"""
+    path = out / "report.html"
+    path.write_text(page, encoding="utf-8")
+    return path
+
+
+def _truth_counts(survey_dir: Path) -> dict[str, int]:
+    """Individuals per label in a simulated survey's truth (empty for real surveys)."""
+    tracks = survey_dir / "truth" / "tracks.csv"
+    boxes = survey_dir / "truth" / "boxes_coco.json"
+    if not tracks.exists() or not boxes.exists():
+        return {}
+    coco = json.loads(boxes.read_text())
+    cats = {c["id"]: c["name"] for c in coco["categories"]}
+    seen: dict[str, set] = {}
+    for a in coco["annotations"]:
+        seen.setdefault(cats[a["category_id"]], set()).add(a.get("individual_id"))
+    return {k: len(v) for k, v in seen.items()}

@@ -1,0 +1,431 @@
+"""``reefcensus run SURVEY.toml [--config pipeline.toml] -o OUT``.
+
+Stages (each writes its outputs atomically and a completion record in ``OUT/.state``, so a run
+interrupted at any point, even by ``kill -9``, continues where it stopped and produces the same
+outputs):
+
+1. ``detections``: read from a file (any annotation format) until the detector stage lands;
+2. ``localise``: in units of whole images (``chunk_size`` detections), each unit a Parquet part
+   written atomically; serial or on dask (``workers`` / ``scheduler``), same result;
+3. ``aggregate``: one method per label (e.g. exact tracker for lobsters, stationary
+   clustering for urchins);
+4. ``quadrats`` and ``density``; 5. ``complexity`` rasters; 6. ``sdm``; 7. ``report``.
+
+``run.json`` holds the config, package versions, seeds, timings and, for every stage, rows
+in, out and rejected (with reasons in the stage's rejected table).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+import tomllib
+from importlib.metadata import PackageNotFoundError, version
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+from pydantic import BaseModel, ConfigDict, Field, ValidationError
+
+from reefcensus.errors import InputError, ReefcensusError
+from reefcensus.progress import progress
+from reefcensus.report.writers import atomic_path, write_geopackage
+
+
+class _Section(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+
+class DetectionsSection(_Section):
+    path: Path | None = None  # relative to the pipeline config (or the survey) folder
+    format: str = "auto"
+
+
+class LocaliseSection(_Section):
+    convention: str = "zyx-body"
+    chunk_size: int = Field(default=200, ge=1)
+    workers: int = Field(default=0, ge=0)
+    scheduler: str | None = None
+
+
+class AggregateSection(_Section):
+    default: str = "exact"
+    methods: dict[str, str] = Field(default_factory=dict)  # label -> method
+    sigma2_m2_per_s: float = 0.0094
+    density_per_m2: float = 0.03
+    footprint_area_m2: float = 2.08
+    stationary_radius_m: float = 0.15
+
+
+class QuadratsSection(_Section):
+    grid_m: float | None = 2.5
+
+
+class ComplexitySection(_Section):
+    sizes_m: list[float] = Field(default_factory=lambda: [0.5, 1.0, 2.0])
+    step_m: float = 0.1
+
+
+class SDMSection(_Section):
+    label: str | None = None
+    min_distance_m: float = 1.0
+    max_distance_m: float = 3.0
+
+
+class PipelineConfig(_Section):
+    seed: int = 0
+    detections: DetectionsSection = Field(default_factory=DetectionsSection)
+    localise: LocaliseSection = Field(default_factory=LocaliseSection)
+    aggregate: AggregateSection = Field(default_factory=AggregateSection)
+    quadrats: QuadratsSection = Field(default_factory=QuadratsSection)
+    complexity: ComplexitySection = Field(default_factory=ComplexitySection)
+    sdm: SDMSection | None = Field(default_factory=SDMSection)
+
+
+def load_pipeline_config(path: str | Path | None) -> tuple[PipelineConfig, Path | None]:
+    if path is None:
+        return PipelineConfig(), None
+    path = Path(path)
+    if not path.exists():
+        raise InputError(path, "file not found", expected="a pipeline TOML")
+    try:
+        data = tomllib.loads(path.read_text(encoding="utf-8"))
+        return PipelineConfig.model_validate(data), path.parent
+    except tomllib.TOMLDecodeError as exc:
+        raise InputError(path, f"not valid TOML: {exc}") from None
+    except ValidationError as exc:
+        err = exc.errors()[0]
+        raise InputError(path, err["msg"], field=".".join(map(str, err["loc"]))) from None
+
+
+def _versions() -> dict[str, str]:
+    out = {}
+    for pkg in (
+        "reefcensus",
+        "numpy",
+        "pandas",
+        "geopandas",
+        "rasterio",
+        "pyproj",
+        "trimesh",
+        "embreex",
+        "scipy",
+        "scikit-learn",
+        "python-igraph",
+        "elapid",
+        "dask",
+    ):
+        try:
+            out[pkg] = version(pkg)
+        except PackageNotFoundError:
+            out[pkg] = "not installed"
+    return out
+
+
+class _State:
+    """Completion records in ``OUT/.state``: one JSON per finished stage."""
+
+    def __init__(self, out: Path) -> None:
+        self.dir = out / ".state"
+        self.dir.mkdir(parents=True, exist_ok=True)
+
+    def done(self, stage: str) -> dict | None:
+        p = self.dir / f"{stage}.json"
+        return json.loads(p.read_text()) if p.exists() else None
+
+    def finish(self, stage: str, record: dict) -> None:
+        with atomic_path(self.dir / f"{stage}.json") as tmp:
+            tmp.write_text(json.dumps(record, default=str))
+
+
+def _write_parquet(df: pd.DataFrame, path: Path) -> None:
+    with atomic_path(path) as tmp:
+        df.to_parquet(tmp, index=False)
+
+
+def run_pipeline(
+    survey_toml: str | Path,
+    out_dir: str | Path,
+    config: PipelineConfig,
+    *,
+    config_dir: Path | None = None,
+    show_progress: bool = True,
+) -> dict:
+    """Run (or resume) the pipeline; returns the run record also written to ``run.json``."""
+    from reefcensus.survey import load_survey, read_annotations
+
+    out = Path(out_dir)
+    out.mkdir(parents=True, exist_ok=True)
+    state = _State(out)
+    survey = load_survey(survey_toml)
+    base = config_dir or Path(survey_toml).parent
+    record: dict[str, Any] = {
+        "survey": str(survey_toml),
+        "config": config.model_dump(mode="json"),
+        "versions": _versions(),
+        "seed": config.seed,
+        "stages": {},
+    }
+
+    def stage(name: str, fn) -> dict:
+        prior = state.done(name)
+        if prior is not None:
+            record["stages"][name] = {**prior, "resumed": True}
+            return prior
+        t0 = time.perf_counter()
+        info = fn()
+        info["seconds"] = time.perf_counter() - t0
+        state.finish(name, info)
+        record["stages"][name] = info
+        return info
+
+    # 1. detections
+    def detections_stage() -> dict:
+        if config.detections.path is None:
+            raise ReefcensusError(
+                "pipeline: no [detections] path (the detector stage is not "
+                "available yet): give a detections file"
+            )
+        path = config.detections.path
+        path = path if path.is_absolute() else base / path
+        res = read_annotations(path, config.detections.format)
+        det = res.table.copy()
+        det["detection_id"] = np.arange(len(det), dtype=np.int64)
+        # detections in raw images take their image's time when the file gives none
+        times = survey.images.set_index("image_id")["timestamp"]
+        missing = det["timestamp"].isna() & det["image_id"].isin(times.index)
+        det.loc[missing, "timestamp"] = times.reindex(det.loc[missing, "image_id"]).to_numpy()
+        _write_parquet(det, out / "detections.parquet")
+        res.rejected.to_csv(out / "detections_rejected.csv", index=False)
+        return {
+            "rows_in": len(det) + len(res.rejected),
+            "rows_out": len(det),
+            "rejected": len(res.rejected),
+        }
+
+    stage("detections", detections_stage)
+    det = pd.read_parquet(out / "detections.parquet")
+
+    # 2. localise, in units of whole images
+    def localise_stage() -> dict:
+        from reefcensus.localise.localise import localise
+        from reefcensus.localise.parallel import chunks_by_image
+        from reefcensus.localise.raycast import make_raycaster
+
+        parts_dir = out / ".state" / "localise"
+        parts_dir.mkdir(parents=True, exist_ok=True)
+        units = chunks_by_image(det, config.localise.chunk_size)
+        todo = [k for k in range(len(units)) if not (parts_dir / f"part-{k:05d}.parquet").exists()]
+        lc = config.localise
+        if todo and (lc.workers or lc.scheduler):
+            rows = np.concatenate([units[k] for k in todo])
+            loc = localise(
+                det.iloc[rows],
+                survey,
+                convention=lc.convention,
+                workers=lc.workers or None,
+                scheduler=lc.scheduler,
+            )
+            by_id = loc.set_index("detection_id")
+            for k in todo:
+                ids = det["detection_id"].iloc[units[k]]
+                _write_parquet(by_id.loc[ids].reset_index(), parts_dir / f"part-{k:05d}.parquet")
+        elif todo:
+            rc = make_raycaster(survey.mesh) if survey.mesh_path is not None else None
+            for k in progress(todo, description="localising", enabled=show_progress):
+                loc = localise(det.iloc[units[k]], survey, convention=lc.convention, raycaster=rc)
+                _write_parquet(loc, parts_dir / f"part-{k:05d}.parquet")
+                delay = os.environ.get("REEFCENSUS_UNIT_DELAY_S")  # lets tests interrupt a unit
+                if delay:
+                    time.sleep(float(delay))
+        loc = pd.concat(
+            [pd.read_parquet(parts_dir / f"part-{k:05d}.parquet") for k in range(len(units))],
+            ignore_index=True,
+        )
+        loc = loc.sort_values("detection_id", kind="stable").reset_index(drop=True)
+        _write_parquet(loc, out / "localised.parquet")
+        write_geopackage(loc, out / "localised.gpkg", "localised", survey.crs)
+        counts = loc["status"].value_counts().to_dict()
+        return {
+            "rows_in": len(det),
+            "rows_out": int(counts.get("hit", 0)),
+            "rejected": int(len(loc) - counts.get("hit", 0)),
+            "status": {k: int(v) for k, v in counts.items()},
+            "units": len(units),
+        }
+
+    stage("localise", localise_stage)
+    loc = pd.read_parquet(out / "localised.parquet")
+
+    # 3. aggregate, one method per label
+    def aggregate_stage() -> dict:
+        from reefcensus.aggregate import RandomWalkModel, aggregate
+
+        ac = config.aggregate
+        model = RandomWalkModel(
+            sigma2_m2_per_s=ac.sigma2_m2_per_s,
+            density_per_m2=ac.density_per_m2,
+            footprint_area_m2=ac.footprint_area_m2,
+        )
+        individuals, hyps, rejected, summary = [], [], [], {}
+        next_id = 0
+        for label in sorted(loc["label"].astype(str).unique()):
+            sub = loc[loc["label"] == label]
+            method = ac.methods.get(label, ac.default)
+            opts: dict[str, Any] = {"model": model} if method in ("exact", "mht") else {}
+            if method == "stationary":
+                opts = {"radius_m": ac.stationary_radius_m}
+            res = aggregate(sub, method, **opts)
+            ind = res.individuals.copy()
+            ind["individual_id"] += next_id
+            next_id += len(ind)
+            individuals.append(ind)
+            hyps.append(res.hypotheses)
+            rejected.append(res.rejected)
+            summary[label] = {
+                "method": method,
+                "abundance": res.abundance,
+                **{
+                    k: res.meta[k]
+                    for k in ("abundance_low_95", "abundance_high_95")
+                    if k in res.meta
+                },
+            }
+        ind = pd.concat(individuals, ignore_index=True)
+        write_geopackage(
+            ind.drop(columns="track"), out / "individuals.gpkg", "individuals", survey.crs
+        )
+        tracks = ind[ind["track"].notna()]
+        if len(tracks):
+            import geopandas as gpd
+
+            gpd.GeoDataFrame(
+                tracks.drop(columns="track"), geometry=list(tracks["track"]), crs=survey.crs
+            ).to_file(out / "individuals.gpkg", layer="tracks", driver="GPKG", engine="pyogrio")
+        pd.concat(hyps, ignore_index=True).to_csv(out / "hypotheses.csv", index=False)
+        rej = pd.concat(rejected, ignore_index=True)
+        rej.to_csv(out / "aggregate_rejected.csv", index=False)
+        _write_parquet(ind.drop(columns="track"), out / "individuals.parquet")
+        used = sum(len(i) for i in ind["detection_ids"])
+        return {
+            "rows_in": len(loc),
+            "rows_out": int(used),
+            "rejected": len(rej),
+            "individuals": len(ind),
+            "by_label": summary,
+        }
+
+    agg = stage("aggregate", aggregate_stage)
+    individuals = pd.read_parquet(out / "individuals.parquet")
+
+    # 4. quadrats and densities
+    def quadrats_stage() -> dict:
+        import geopandas as gpd
+
+        from reefcensus.analyse.quadrats import count_in_quadrats, grid_quadrats, valid_area
+
+        raster = survey.mosaic_path or survey.dem_path
+        if raster is None or config.quadrats.grid_m is None:
+            return {"skipped": "no mosaic/DEM or no grid"}
+        valid = valid_area(raster)
+        q, rejected = grid_quadrats(valid.bounds, config.quadrats.grid_m, valid)
+        gpd.GeoDataFrame(q, geometry="geometry", crs=survey.crs).to_file(
+            out / "quadrats.gpkg", layer="quadrats", driver="GPKG", engine="pyogrio"
+        )
+        tables = []
+        for label in sorted(individuals["label"].astype(str).unique()):
+            t = count_in_quadrats(q, individuals[individuals["label"] == label])
+            tables.append(t.assign(label=label))
+        dens = pd.concat(tables, ignore_index=True) if tables else pd.DataFrame()
+        dens.to_csv(out / "densities.csv", index=False)
+        return {
+            "quadrats": len(q),
+            "rejected_quadrats": len(rejected),
+            "density_mean": dens.groupby("label")["density_per_m2"].mean().to_dict()
+            if len(dens)
+            else {},
+        }
+
+    stage("quadrats", quadrats_stage)
+
+    # 5. complexity rasters
+    def complexity_stage() -> dict:
+        from rasterio.transform import from_origin
+
+        from reefcensus.analyse.complexity import bin_mesh, complexity_rasters
+        from reefcensus.report.writers import write_band_stack
+
+        if survey.mesh_path is None:
+            return {"skipped": "no mesh"}
+        v, f = np.asarray(survey.mesh.vertices), np.asarray(survey.mesh.faces)
+        bounds = (
+            float(v[:, 0].min()),
+            float(v[:, 1].min()),
+            float(v[:, 0].max()),
+            float(v[:, 1].max()),
+        )
+        cc = config.complexity
+        layers = complexity_rasters(bin_mesh(v, f, bounds, cc.step_m), cc.step_m, cc.sizes_m)
+        write_band_stack(
+            out / "complexity.tif",
+            layers,
+            from_origin(bounds[0], bounds[3], cc.step_m, cc.step_m),
+            survey.crs,
+            [f"rugosity {s:g} m quadrats" for s in cc.sizes_m],
+        )
+        return {"bands": len(cc.sizes_m)}
+
+    stage("complexity", complexity_stage)
+
+    # 6. species distribution model
+    def sdm_stage() -> dict:
+        from reefcensus.analyse.sdm import fit_sdm, predict_raster, pseudo_absences, sample_rasters
+
+        sc = config.sdm
+        if sc is None or not (out / "complexity.tif").exists():
+            return {"skipped": "no sdm section or no complexity raster"}
+        pts = individuals if sc.label is None else individuals[individuals["label"] == sc.label]
+        p_xy = pts[["x", "y"]].to_numpy(float)
+        if len(p_xy) < 10:
+            return {"skipped": f"{len(p_xy)} presences (need 10)"}
+        paths = [str(out / "complexity.tif")]
+        a_xy = pseudo_absences(
+            p_xy,
+            min_distance_m=sc.min_distance_m,
+            max_distance_m=sc.max_distance_m,
+            inside=lambda x, y: sample_rasters(paths, x, y).notna().all(axis=1).to_numpy(),
+            rng=np.random.default_rng(config.seed),
+        )
+        xy = np.concatenate([p_xy, a_xy])
+        labels = np.r_[np.ones(len(p_xy)), np.zeros(len(a_xy))]
+        cov = sample_rasters(paths, xy[:, 0], xy[:, 1])
+        res = fit_sdm(cov, labels, seed=config.seed)
+        predict_raster(res.model, paths, list(cov.columns), str(out / "sdm_prediction.tif"))
+        s = res.summary()
+        return {
+            k: s[k]
+            for k in (
+                "auc_mean",
+                "auc_sd",
+                "correlation",
+                "n_presence",
+                "n_absence",
+                "n_dropped_no_covariates",
+            )
+        }
+
+    stage("sdm", sdm_stage)
+
+    # 7. report
+    def report_stage() -> dict:
+        from reefcensus.pipeline.report import write_report
+
+        return {"report": str(write_report(out, survey, record))}
+
+    stage("report", report_stage)
+    record["summary"] = agg.get("by_label", {})
+    with atomic_path(out / "run.json") as tmp:
+        tmp.write_text(json.dumps(record, indent=2, default=str))
+    return record

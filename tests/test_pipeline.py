@@ -1,0 +1,122 @@
+"""reefcensus run: stages chained, rows accounted for, resume after kill -9, dask = serial."""
+
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pandas as pd
+import pytest
+
+from reefcensus.pipeline.run import PipelineConfig, run_pipeline
+
+
+def config(world, **localise) -> PipelineConfig:
+    folder = Path(world["outputs"]["survey"]).parent
+    return PipelineConfig.model_validate(
+        {
+            "detections": {"path": str(folder / "truth" / "boxes_coco.json")},
+            "localise": {"chunk_size": 5, **localise},
+            "aggregate": {"methods": {"urchin": "stationary", "lobster": "exact"}},
+            "quadrats": {"grid_m": 1.0},
+            "complexity": {"sizes_m": [0.3, 0.6], "step_m": 0.05},
+            "sdm": {"label": "urchin"},
+        }
+    )
+
+
+@pytest.fixture(scope="module")
+def serial_run(world, tmp_path_factory):
+    out = tmp_path_factory.mktemp("run")
+    record = run_pipeline(world["outputs"]["survey"], out, config(world), show_progress=False)
+    return out, record
+
+
+def test_every_stage_accounts_for_its_rows(serial_run):
+    out, record = serial_run
+    for name, info in record["stages"].items():
+        if "rows_in" in info:
+            assert info["rows_in"] == info["rows_out"] + info["rejected"], name
+    assert (out / "report.html").exists() and (out / "run.json").exists()
+    run = json.loads((out / "run.json").read_text())
+    assert run["versions"]["reefcensus"] and run["seed"] == 0
+    html = (out / "report.html").read_text()
+    for fig in (
+        "fig_overview.png",
+        "fig_individuals.png",
+        "fig_hypotheses.png",
+        "fig_complexity.png",
+    ):
+        assert fig in html and (out / fig).read_bytes()[:4] == b"\x89PNG"
+
+
+def test_abundance_of_the_simulated_lobsters_is_within_its_interval(serial_run, world):
+    from reefcensus.pipeline.report import _truth_counts
+
+    _, record = serial_run
+    truth = _truth_counts(Path(world["outputs"]["survey"]).parent)
+    lob = record["summary"]["lobster"]
+    assert lob["abundance_low_95"] <= truth["lobster"] <= lob["abundance_high_95"]
+
+
+def test_resume_after_kill_gives_identical_outputs(serial_run, world, tmp_path):
+    ref, _ = serial_run
+    cfg = tmp_path / "pipeline.toml"
+    folder = Path(world["outputs"]["survey"]).parent
+    cfg.write_text(f"""
+[detections]
+path = "{folder / "truth" / "boxes_coco.json"}"
+[localise]
+chunk_size = 5
+[aggregate]
+methods = {{ urchin = "stationary", lobster = "exact" }}
+[quadrats]
+grid_m = 1.0
+[complexity]
+sizes_m = [0.3, 0.6]
+step_m = 0.05
+[sdm]
+label = "urchin"
+""")
+    out = tmp_path / "out"
+    cmd = [
+        sys.executable,
+        "-m",
+        "reefcensus.cli",
+        "run",
+        world["outputs"]["survey"],
+        "-o",
+        str(out),
+        "--config",
+        str(cfg),
+    ]
+    env = {**os.environ, "REEFCENSUS_UNIT_DELAY_S": "0.3"}
+    proc = subprocess.Popen(cmd, env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    parts = out / ".state" / "localise"
+    deadline = time.time() + 120
+    while time.time() < deadline and not (
+        parts.exists() and len(list(parts.glob("*.parquet"))) >= 2
+    ):
+        time.sleep(0.05)
+    os.kill(proc.pid, signal.SIGKILL)
+    proc.wait()
+    done_before = len(list(parts.glob("*.parquet")))
+    assert done_before >= 2 and not (out / "localised.parquet").exists()  # killed mid-stage
+    subprocess.run(cmd, check=True, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    for name in ("localised.parquet", "individuals.parquet"):
+        pd.testing.assert_frame_equal(pd.read_parquet(out / name), pd.read_parquet(ref / name))
+    record = json.loads((out / "run.json").read_text())
+    assert record["stages"]["detections"]["resumed"] is True
+
+
+def test_dask_run_equals_serial(serial_run, world, tmp_path):
+    ref, _ = serial_run
+    run_pipeline(
+        world["outputs"]["survey"], tmp_path, config(world, workers=2), show_progress=False
+    )
+    pd.testing.assert_frame_equal(
+        pd.read_parquet(tmp_path / "localised.parquet"), pd.read_parquet(ref / "localised.parquet")
+    )
