@@ -269,7 +269,8 @@ def run_pipeline(
             density_per_m2=ac.density_per_m2,
             footprint_area_m2=ac.footprint_area_m2,
         )
-        individuals, hyps, rejected, summary = [], [], [], {}
+        individuals, hyps, rejected = [], [], []
+        summary: dict[str, dict[str, Any]] = {}
         next_id = 0
         for label in sorted(loc["label"].astype(str).unique()):
             sub = loc[loc["label"] == label]
