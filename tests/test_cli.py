@@ -88,6 +88,7 @@ def test_demo_command(tmp_path):
     out = json.loads(r.stdout)
     assert out["survey_toml"].endswith("survey.toml") and out["images"] > 100
     assert out["localised"] == {"hit": out["truth_boxes"]}
+    assert Path(out["report"]).exists() and out["summary"]["lobster"]["abundance"] > 0
     for png in out["figures"].values():
         assert Path(png).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 

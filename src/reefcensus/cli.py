@@ -1188,36 +1188,39 @@ def demo(
     seed: Annotated[int, typer.Option(help="random seed of the synthetic survey")] = 0,
     as_json: JsonFlag = False,
 ) -> None:
-    """Render the embedded synthetic survey, summarise it, localise its true targets and draw
-    the figures (the full pipeline grows with the stages)."""
-    import pandas as pd
+    """Render the embedded synthetic survey and run the pipeline on it, with the report.
 
-    from reefcensus.localise import localise as run_localise
-    from reefcensus.report.figures import (
-        plot_survey_overview,
-        write_frame_with_boxes,
-        write_raster_preview,
-    )
-    from reefcensus.report.writers import write_table
+    Until the detector stage lands, the pipeline is fed the survey's true boxes as its
+    detections (``truth/boxes_coco.json``)."""
+    from reefcensus.pipeline.run import PipelineConfig, run_pipeline
+    from reefcensus.report.figures import write_frame_with_boxes, write_raster_preview
     from reefcensus.simulate.world import simulate_world
     from reefcensus.survey import load_survey, read_annotations
 
     sim = simulate_world(out_dir / "survey", "demo", seed=seed)
     toml = Path(sim["outputs"]["survey"])
     err.print(f"demo survey rendered into {toml.parent}", highlight=False)
+    truth_boxes = toml.parent / "truth" / "boxes_coco.json"
     try:
         survey = load_survey(toml)
         result = survey.info()
-        truth = read_annotations(toml.parent / "truth" / "boxes_coco.json").table
-        loc = run_localise(truth, survey)
-        write_table(loc, out_dir / "localised.gpkg", survey.crs, layer="localised")
+        cfg = PipelineConfig.model_validate(
+            {
+                "seed": seed,
+                "detections": {"path": str(truth_boxes.resolve())},
+                "aggregate": {"methods": {"urchin": "stationary", "lobster": "exact"}},
+                "sdm": {"label": "urchin"},
+            }
+        )
+        record = run_pipeline(toml, out_dir / "run", cfg)
+        truth = read_annotations(truth_boxes).table
     except ReefcensusError as exc:
         _fail(exc)
     assert survey.mosaic_path is not None  # the demo always has one
     busiest = truth["image_id"].value_counts().index[0]
     frame = survey.images.set_index("image_id").loc[busiest, "path"]
     figures = {
-        "overview": str(plot_survey_overview(survey, out_dir / "survey_overview.png")),
+        "overview": str(out_dir / "run" / "fig_overview.png"),
         "mosaic": str(write_raster_preview(survey.mosaic_path, out_dir / "mosaic.png")),
         "frame": str(
             write_frame_with_boxes(
@@ -1227,20 +1230,31 @@ def demo(
             )
         ),
     }
-    status = pd.Series(loc["status"]).value_counts().to_dict()
+    status = record["stages"]["localise"]["status"]
     result.update(
         survey_toml=str(toml),
         figures=figures,
         truth_boxes=len(truth),
-        localised={k: int(v) for k, v in status.items()},
+        localised=status,
+        summary=record["summary"],
+        report=str(out_dir / "run" / "report.html"),
     )
     lines = [
         f"reefcensus info {toml}",
         "",
         *_survey_lines(result),
         "",
-        f"{len(truth)} true boxes localised: "
-        + ", ".join(f"{k} {v}" for k, v in result["localised"].items()),
+        f"reefcensus run {toml} -o {out_dir / 'run'}  (detections: the true boxes)",
+        *(
+            f"  {label}: {s['abundance']} individuals by {s['method']}"
+            + (
+                f" (95 % {s['abundance_low_95']}-{s['abundance_high_95']})"
+                if "abundance_low_95" in s
+                else ""
+            )
+            for label, s in record["summary"].items()
+        ),
+        f"report: {result['report']}",
         *(f"figure: {p}" for p in figures.values()),
     ]
     _emit(result, as_json, lines)
