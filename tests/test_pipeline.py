@@ -120,3 +120,10 @@ def test_dask_run_equals_serial(serial_run, world, tmp_path):
     pd.testing.assert_frame_equal(
         pd.read_parquet(tmp_path / "localised.parquet"), pd.read_parquet(ref / "localised.parquet")
     )
+
+
+def test_errors_name_the_stage(world, tmp_path):
+    from reefcensus.errors import ReefcensusError
+
+    with pytest.raises(ReefcensusError, match="stage detections: .*detections file"):
+        run_pipeline(world["outputs"]["survey"], tmp_path, PipelineConfig(), show_progress=False)

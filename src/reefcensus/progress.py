@@ -22,3 +22,9 @@ def progress(
         yield from items
         return
     yield from track(items, description=description, total=total, console=_console)
+
+
+def say(message: str, *, enabled: bool = True) -> None:
+    """A one-line status message on stderr."""
+    if enabled:
+        _console.print(message, highlight=False)

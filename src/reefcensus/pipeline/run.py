@@ -30,7 +30,7 @@ import pandas as pd
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
 from reefcensus.errors import InputError, ReefcensusError
-from reefcensus.progress import progress
+from reefcensus.progress import progress, say
 from reefcensus.report.writers import atomic_path, write_geopackage
 
 
@@ -173,10 +173,16 @@ def run_pipeline(
         prior = state.done(name)
         if prior is not None:
             record["stages"][name] = {**prior, "resumed": True}
+            say(f"[{name}] already done (resumed)", enabled=show_progress)
             return prior
+        say(f"[{name}] ...", enabled=show_progress)
         t0 = time.perf_counter()
-        info = fn()
+        try:
+            info = fn()
+        except ReefcensusError as exc:
+            raise ReefcensusError(f"stage {name}: {exc}") from exc
         info["seconds"] = time.perf_counter() - t0
+        say(f"[{name}] done in {info['seconds']:.1f} s", enabled=show_progress)
         state.finish(name, info)
         record["stages"][name] = info
         return info
