@@ -125,5 +125,5 @@ def test_dask_run_equals_serial(serial_run, world, tmp_path):
 def test_errors_name_the_stage(world, tmp_path):
     from reefcensus.errors import ReefcensusError
 
-    with pytest.raises(ReefcensusError, match="stage detections: .*detections file"):
+    with pytest.raises(ReefcensusError, match=r"stage detections: .*detections file"):
         run_pipeline(world["outputs"]["survey"], tmp_path, PipelineConfig(), show_progress=False)
