@@ -337,7 +337,74 @@ def bench_complexity_rasters() -> dict:
     }
 
 
+def bench_localise_workers() -> dict:
+    """Localisation of 4 x 10^5 detections on a 2 M-triangle mesh: serial vs a local dask
+    cluster of 2 workers (each builds its own Embree scene; cluster start-up included)."""
+    import tempfile
+
+    from reefcensus.localise.localise import localise_images
+    from reefcensus.localise.parallel import localise_images_dask
+    from reefcensus.localise.raycast import make_raycaster
+    from reefcensus.survey.mesh import write_mesh_ply
+    from reefcensus.types import Camera
+
+    mesh = _height_field(1001)
+    rng = np.random.default_rng(2)
+    n_img, n = 4000, 400_000
+    images = pd.DataFrame(
+        {
+            "image_id": [f"i{k}" for k in range(n_img)],
+            "path": "",
+            "timestamp": 0.0,
+            "camera_id": "c",
+            "x": rng.uniform(332_005, 332_045, n_img),
+            "y": rng.uniform(8_375_005, 8_375_045, n_img),
+            "z": -8.0,
+            "roll": 0.0,
+            "pitch": 0.0,
+            "heading": rng.uniform(0, 2 * np.pi, n_img),
+            "altitude": 2.0,
+        }
+    )
+    cam = Camera(
+        camera_id="c",
+        width=1360,
+        height=1024,
+        K=np.array([[1200.0, 0, 679.5], [0, 1200.0, 511.5], [0, 0, 1]]),
+    )
+    det = pd.DataFrame(
+        {
+            "detection_id": np.arange(n),
+            "image_id": rng.choice(images.image_id, n),
+            "u": rng.uniform(0, 1359, n),
+            "v": rng.uniform(0, 1023, n),
+        }
+    )
+    with tempfile.TemporaryDirectory() as tmp:
+        path = f"{tmp}/mesh.ply"
+        write_mesh_ply(path, mesh.vertices, mesh.faces)
+        t0 = time.perf_counter()
+        serial = localise_images(det, images, {"c": cam}, raycaster=make_raycaster(mesh))
+        t_serial = time.perf_counter() - t0
+        t0 = time.perf_counter()
+        parallel = localise_images_dask(
+            det, images, {"c": cam}, mesh_path=path, workers=2, chunk_size=50_000
+        )
+        t_dask = time.perf_counter() - t0
+    return {
+        "name": "localise_workers",
+        "detections": n,
+        "triangles": len(mesh.faces),
+        "serial_seconds": t_serial,
+        "dask_2_workers_seconds": t_dask,
+        "speedup_1_to_2_workers": t_serial / t_dask,
+        "identical": bool(serial.equals(parallel)),
+        "note": "the serial path already uses both cores inside Embree",
+    }
+
+
 BENCHMARKS = [
+    bench_localise_workers,
     bench_complexity_rasters,
     bench_aggregate,
     bench_pose_interpolation,
