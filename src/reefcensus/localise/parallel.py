@@ -69,6 +69,10 @@ def localise_images_dask(
         raise MissingDependencyError("dask[distributed]", "dist", "Parallel localisation") from None
     if not flat_seafloor and mesh_path is None:
         raise ValueError("a mesh path is needed unless flat_seafloor=True")
+    if len(detections) == 0:  # nothing to distribute: the (empty) localised table
+        from reefcensus.localise.localise import localise_images
+
+        return localise_images(detections, images, cameras, flat_seafloor=True)
     mesh = None if mesh_path is None else str(Path(mesh_path).resolve())
     mtime = Path(mesh).stat().st_mtime if mesh else 0.0
     parts = chunks_by_image(detections, chunk_size)
@@ -102,10 +106,6 @@ def localise_images_dask(
         client.close()
         if cluster is not None:
             cluster.close()
-    out = pd.concat(results, ignore_index=True) if results else None
-    if out is None:
-        from reefcensus.localise.localise import localise_images
-
-        return localise_images(detections, images, cameras, flat_seafloor=True)
+    out = pd.concat(results, ignore_index=True)
     position = np.concatenate(parts)
     return out.iloc[np.argsort(position, kind="stable")].reset_index(drop=True)
