@@ -107,18 +107,13 @@ def _height_field(n_side: int):
     """A 2 (n_side - 1)^2-triangle bumpy height field, 50 m x 50 m, in UTM coordinates."""
     import trimesh
 
+    from reefcensus.survey.mesh import grid_faces
+
     g = np.linspace(0, 50, n_side)
     x, y = np.meshgrid(g, g)
     z = -10 + 0.3 * np.sin(x) * np.cos(0.7 * y) + 0.05 * x
     v = np.column_stack([x.ravel() + 332_000, y.ravel() + 8_375_000, z.ravel()])
-    idx = np.arange(n_side * n_side).reshape(n_side, n_side)
-    a, b, c, d = (
-        idx[:-1, :-1].ravel(),
-        idx[:-1, 1:].ravel(),
-        idx[1:, :-1].ravel(),
-        idx[1:, 1:].ravel(),
-    )
-    f = np.concatenate([np.column_stack([a, b, d]), np.column_stack([a, d, c])])
+    f = grid_faces(n_side, n_side)
     return trimesh.Trimesh(v, f, process=False)
 
 

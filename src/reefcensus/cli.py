@@ -669,7 +669,17 @@ def sdm(
                     result.model, paths, list(cov.columns), str(output / "sdm_prediction.tif")
                 )
                 extra["prediction"] = tif
-                extra["map"] = str(_plot_sdm(tif, p_xy, output / "sdm_map.png"))
+                from reefcensus.report.figures import plot_raster
+
+                extra["map"] = str(
+                    plot_raster(
+                        Path(tif),
+                        output / "sdm_map.png",
+                        "habitat suitability (MaxEnt)",
+                        "suitability (cloglog)",
+                        p_xy,
+                    )
+                )
     except (ReefcensusError, ValueError) as exc:
         _fail(exc)
     out = {**result.summary(), **extra}
@@ -688,38 +698,6 @@ def sdm(
             [f"oracle AUC (true intensity): {out['oracle_auc']:.3f}"] if "oracle_auc" in out else []
         ),
     )
-
-
-def _plot_sdm(tif: str, presences, path: Path) -> Path:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    import rasterio
-
-    with rasterio.open(tif) as ds:
-        data = ds.read(1, masked=True)
-        b = ds.bounds
-    fig, ax = plt.subplots(figsize=(6, 5), dpi=110)
-    im = ax.imshow(data, extent=(b.left, b.right, b.bottom, b.top), cmap="viridis")
-    ax.scatter(
-        presences[:, 0],
-        presences[:, 1],
-        s=6,
-        c="w",
-        edgecolors="k",
-        linewidths=0.3,
-        label="presences",
-    )
-    fig.colorbar(im, ax=ax, label="habitat suitability (cloglog)")
-    ax.set_xlabel("Easting (m)")
-    ax.set_ylabel("Northing (m)")
-    ax.ticklabel_format(useOffset=False, style="plain")
-    ax.legend(loc="upper right")
-    fig.tight_layout()
-    fig.savefig(path)
-    plt.close(fig)
-    return path
 
 
 @app.command()

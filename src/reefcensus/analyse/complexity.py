@@ -378,14 +378,9 @@ def dem_to_mesh(dem: ArrayLike, transform) -> tuple[NDArray, NDArray]:
     x = transform.c + cols * transform.a + rows * transform.b
     y = transform.f + cols * transform.d + rows * transform.e
     v = np.column_stack([x.ravel(), y.ravel(), z.ravel()])
-    idx = np.arange(ny * nx).reshape(ny, nx)
-    a, b, c, d = (
-        idx[:-1, :-1].ravel(),
-        idx[:-1, 1:].ravel(),
-        idx[1:, :-1].ravel(),
-        idx[1:, 1:].ravel(),
-    )
-    f = np.concatenate([np.column_stack([a, b, d]), np.column_stack([a, d, c])])
+    from reefcensus.survey.mesh import grid_faces
+
+    f = grid_faces(ny, nx)
     good = np.isfinite(v[f][:, :, 2]).all(axis=1)
     return v, f[good]
 

@@ -10,30 +10,6 @@ import numpy as np
 import pandas as pd
 
 
-def _raster_figure(tif: Path, path: Path, title: str, label: str, points=None) -> Path:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-    import rasterio
-
-    with rasterio.open(tif) as ds:
-        data = ds.read(1, masked=True)
-        b = ds.bounds
-    fig, ax = plt.subplots(figsize=(6, 5), dpi=100)
-    im = ax.imshow(data, extent=(b.left, b.right, b.bottom, b.top), cmap="viridis")
-    if points is not None and len(points):
-        ax.scatter(points[:, 0], points[:, 1], s=6, c="w", edgecolors="k", linewidths=0.3)
-    fig.colorbar(im, ax=ax, label=label)
-    ax.set_title(title)
-    ax.ticklabel_format(useOffset=False, style="plain")
-    ax.tick_params(axis="x", labelrotation=30)
-    fig.tight_layout()
-    fig.savefig(path)
-    plt.close(fig)
-    return path
-
-
 def _individuals_figure(
     survey, individuals: pd.DataFrame, localised: pd.DataFrame, path: Path
 ) -> Path:
@@ -82,7 +58,7 @@ def _individuals_figure(
 
 
 def write_report(out: Path, survey, record: dict) -> Path:
-    from reefcensus.report.figures import plot_hypotheses, plot_survey_overview
+    from reefcensus.report.figures import plot_hypotheses, plot_raster, plot_survey_overview
 
     figs: dict[str, Path] = {}
     figs["Survey: the vehicle's track over the mosaic"] = plot_survey_overview(
@@ -99,7 +75,7 @@ def write_report(out: Path, survey, record: dict) -> Path:
             hyp, out / "fig_hypotheses.png"
         )
     if (out / "complexity.tif").exists():
-        figs["Rugosity (smallest quadrats)"] = _raster_figure(
+        figs["Rugosity (smallest quadrats)"] = plot_raster(
             out / "complexity.tif", out / "fig_complexity.png", "rugosity", "rugosity"
         )
     if (out / "sdm_prediction.tif").exists():
@@ -109,7 +85,7 @@ def write_report(out: Path, survey, record: dict) -> Path:
             if not label.get("label")
             else individuals[individuals["label"] == label["label"]]
         )
-        figs["Species distribution model (MaxEnt)"] = _raster_figure(
+        figs["Species distribution model (MaxEnt)"] = plot_raster(
             out / "sdm_prediction.tif",
             out / "fig_sdm.png",
             "habitat suitability",

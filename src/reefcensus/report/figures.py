@@ -165,3 +165,28 @@ def plot_hypotheses(hypotheses, path: str | PathLike[str]) -> Path:
     fig.savefig(path)
     plt.close(fig)
     return path
+
+
+def plot_raster(tif: Path, path: Path, title: str, label: str, points=None) -> Path:
+    """A single-band GeoTIFF as a map with a colour bar, optional points on top (PNG)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import rasterio
+
+    with rasterio.open(tif) as ds:
+        data = ds.read(1, masked=True)
+        b = ds.bounds
+    fig, ax = plt.subplots(figsize=(6, 5), dpi=100)
+    im = ax.imshow(data, extent=(b.left, b.right, b.bottom, b.top), cmap="viridis")
+    if points is not None and len(points):
+        ax.scatter(points[:, 0], points[:, 1], s=6, c="w", edgecolors="k", linewidths=0.3)
+    fig.colorbar(im, ax=ax, label=label)
+    ax.set_title(title)
+    ax.ticklabel_format(useOffset=False, style="plain")
+    ax.tick_params(axis="x", labelrotation=30)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+    return path

@@ -35,7 +35,7 @@ from reefcensus.localise.camera import pixel_to_ray, project
 from reefcensus.localise.raycast import make_raycaster
 from reefcensus.progress import progress
 from reefcensus.survey.crs import WGS84, grid_bearing_of_north, local_crs, parse_crs, transformer
-from reefcensus.survey.mesh import write_mesh_ply
+from reefcensus.survey.mesh import grid_faces, write_mesh_ply
 from reefcensus.types import Camera
 
 
@@ -173,14 +173,8 @@ def terrain_mesh(t: Terrain, res: float) -> tuple[np.ndarray, np.ndarray, int]:
     n = len(t.x)
     gx, gy = np.meshgrid(t.x, t.y)
     v = np.column_stack([gx.ravel(), gy.ravel(), t.ground.ravel()])
-    idx = np.arange(n * n).reshape(n, n)
-    a, b, c, d = (
-        idx[:-1, :-1].ravel(),
-        idx[:-1, 1:].ravel(),
-        idx[1:, :-1].ravel(),
-        idx[1:, 1:].ravel(),
-    )
-    faces = [np.column_stack([a, d, b]), np.column_stack([a, c, d])]
+    # the grid's rows run north to south: reversed winding keeps the normals up
+    faces = [grid_faces(n, n)[:, ::-1]]
     n_ground = 2 * (n - 1) ** 2
     verts = [v]
     base = len(v)

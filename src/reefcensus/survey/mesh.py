@@ -87,3 +87,12 @@ def write_mesh_ply(path: str | PathLike[str], vertices: np.ndarray, faces: np.nd
         fh.write(header)
         fh.write(vertices.tobytes())
         fh.write(face_rec.tobytes())
+
+
+def grid_faces(ny: int, nx: int) -> np.ndarray:
+    """Triangles (two per quad) of a ``ny`` x ``nx`` grid of vertices numbered row by row,
+    shape ``(2 (ny - 1) (nx - 1), 3)``."""
+    idx = np.arange(ny * nx).reshape(ny, nx)
+    a, b = idx[:-1, :-1].ravel(), idx[:-1, 1:].ravel()
+    c, d = idx[1:, :-1].ravel(), idx[1:, 1:].ravel()
+    return np.concatenate([np.column_stack([a, b, d]), np.column_stack([a, d, c])])
