@@ -186,17 +186,10 @@ def bench_first_hit() -> dict:
     }
 
 
-def bench_localise_end_to_end() -> dict:
-    """10^5 raw-image detections localised against the 2 M-triangle mesh (poses, undistort,
-    rays, first hit, table), vs the ray casting alone."""
-    from reefcensus.localise.localise import image_rays, localise_images
-    from reefcensus.localise.raycast import make_raycaster
+def _images_and_detections(rng, n_img: int, n: int, *, attitude_sd: float = 0.0):
+    """Synthetic images over the ``_height_field`` (2 m above it) and detections in them."""
     from reefcensus.types import Camera
 
-    mesh = _height_field(1001)
-    rc = make_raycaster(mesh, "embree")
-    rng = np.random.default_rng(1)
-    n_img, n = 2000, 100_000
     images = pd.DataFrame(
         {
             "image_id": [f"i{k}" for k in range(n_img)],
@@ -206,8 +199,8 @@ def bench_localise_end_to_end() -> dict:
             "x": rng.uniform(332_005, 332_045, n_img),
             "y": rng.uniform(8_375_005, 8_375_045, n_img),
             "z": -8.0,
-            "roll": rng.normal(0, 0.05, n_img),
-            "pitch": rng.normal(0, 0.05, n_img),
+            "roll": rng.normal(0, attitude_sd, n_img),
+            "pitch": rng.normal(0, attitude_sd, n_img),
             "heading": rng.uniform(0, 2 * np.pi, n_img),
             "altitude": 2.0,
         }
@@ -216,8 +209,8 @@ def bench_localise_end_to_end() -> dict:
         camera_id="c",
         width=1360,
         height=1024,
-        K=[[1200, 0, 679.5], [0, 1200, 511.5], [0, 0, 1]],
-        distortion=[-0.2, 0.1, 0.001, 0.001, 0.0],
+        K=np.array([[1200.0, 0, 679.5], [0, 1200.0, 511.5], [0, 0, 1]]),
+        distortion=np.array([-0.2, 0.1, 0.001, 0.001, 0.0]),
     )
     det = pd.DataFrame(
         {
@@ -227,6 +220,20 @@ def bench_localise_end_to_end() -> dict:
             "v": rng.uniform(0, 1023, n),
         }
     )
+    return images, cam, det
+
+
+def bench_localise_end_to_end() -> dict:
+    """10^5 raw-image detections localised against the 2 M-triangle mesh (poses, undistort,
+    rays, first hit, table), vs the ray casting alone."""
+    from reefcensus.localise.localise import image_rays, localise_images
+    from reefcensus.localise.raycast import make_raycaster
+
+    mesh = _height_field(1001)
+    rc = make_raycaster(mesh, "embree")
+    rng = np.random.default_rng(1)
+    n_img, n = 2000, 100_000
+    images, cam, det = _images_and_detections(rng, n_img, n, attitude_sd=0.05)
     ours = best_of(lambda: localise_images(det, images, {"c": cam}, raycaster=rc), repeats=2)
     o, d, _ = image_rays(det, images, {"c": cam})
     cast = best_of(lambda: rc.first_hit(o, d), repeats=2)
@@ -341,40 +348,11 @@ def bench_localise_workers() -> dict:
     from reefcensus.localise.parallel import localise_images_dask
     from reefcensus.localise.raycast import make_raycaster
     from reefcensus.survey.mesh import write_mesh_ply
-    from reefcensus.types import Camera
 
     mesh = _height_field(1001)
     rng = np.random.default_rng(2)
     n_img, n = 4000, 400_000
-    images = pd.DataFrame(
-        {
-            "image_id": [f"i{k}" for k in range(n_img)],
-            "path": "",
-            "timestamp": 0.0,
-            "camera_id": "c",
-            "x": rng.uniform(332_005, 332_045, n_img),
-            "y": rng.uniform(8_375_005, 8_375_045, n_img),
-            "z": -8.0,
-            "roll": 0.0,
-            "pitch": 0.0,
-            "heading": rng.uniform(0, 2 * np.pi, n_img),
-            "altitude": 2.0,
-        }
-    )
-    cam = Camera(
-        camera_id="c",
-        width=1360,
-        height=1024,
-        K=np.array([[1200.0, 0, 679.5], [0, 1200.0, 511.5], [0, 0, 1]]),
-    )
-    det = pd.DataFrame(
-        {
-            "detection_id": np.arange(n),
-            "image_id": rng.choice(images.image_id, n),
-            "u": rng.uniform(0, 1359, n),
-            "v": rng.uniform(0, 1023, n),
-        }
-    )
+    images, cam, det = _images_and_detections(rng, n_img, n)
     with tempfile.TemporaryDirectory() as tmp:
         path = f"{tmp}/mesh.ply"
         write_mesh_ply(path, mesh.vertices, mesh.faces)
