@@ -17,21 +17,13 @@ def _individuals_figure(
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-    from rasterio.enums import Resampling
 
-    from reefcensus.survey.raster import open_raster
+    from reefcensus.report.figures import read_decimated
 
     fig, ax = plt.subplots(figsize=(7, 6), dpi=100)
     if survey.mosaic_path is not None:
-        with open_raster(survey.mosaic_path) as ds:
-            s = max(1.0, max(ds.width, ds.height) / 800)
-            data = ds.read(
-                [1, 2, 3],
-                out_shape=(3, int(ds.height / s), int(ds.width / s)),
-                resampling=Resampling.average,
-            )
-            b = ds.bounds
-        ax.imshow(np.moveaxis(data, 0, -1), extent=(b.left, b.right, b.bottom, b.top))
+        data, extent = read_decimated(survey.mosaic_path, [1, 2, 3], max_pixels=800)
+        ax.imshow(np.moveaxis(data, 0, -1), extent=extent)
     hit = localised[localised["status"] == "hit"]
     colours = {"urchin": "cyan", "lobster": "orange"}
     for label, g in hit.groupby("label"):

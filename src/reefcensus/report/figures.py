@@ -11,6 +11,19 @@ from rasterio.enums import Resampling
 from reefcensus.survey.raster import open_raster
 
 
+def read_decimated(raster_path, bands: list[int], *, max_pixels: int = 1000, masked=False):
+    """Bands of a raster read at most ``max_pixels`` on a side (averaged, never whole), and
+    its extent ``(left, right, bottom, top)`` for matplotlib."""
+    with open_raster(raster_path) as ds:
+        scale = max(1.0, max(ds.width, ds.height) / max_pixels)
+        shape = (int(ds.height / scale), int(ds.width / scale))
+        data = ds.read(
+            bands, out_shape=(len(bands), *shape), masked=masked, resampling=Resampling.average
+        )
+        extent = (ds.bounds.left, ds.bounds.right, ds.bounds.bottom, ds.bounds.top)
+    return data, extent
+
+
 def plot_survey_overview(survey, path: str | PathLike[str], *, max_pixels: int = 1200) -> Path:
     """The vehicle track (image positions) over the mosaic, or over the DEM when there is no
     mosaic; the raster is read decimated, never whole.  Returns the PNG path."""
@@ -23,13 +36,8 @@ def plot_survey_overview(survey, path: str | PathLike[str], *, max_pixels: int =
     raster = survey.mosaic_path or survey.dem_path
     if raster is not None:
         with open_raster(raster) as ds:
-            scale = max(1.0, max(ds.width, ds.height) / max_pixels)
-            shape = (int(ds.height / scale), int(ds.width / scale))
             bands = [1, 2, 3] if ds.count >= 3 else [1]
-            data = ds.read(
-                bands, out_shape=(len(bands), *shape), masked=True, resampling=Resampling.average
-            )
-            extent = (ds.bounds.left, ds.bounds.right, ds.bounds.bottom, ds.bounds.top)
+        data, extent = read_decimated(raster, bands, max_pixels=max_pixels, masked=True)
         if len(bands) == 3:
             rgb = np.moveaxis(data.filled(0), 0, -1).astype(float)
             rgb = rgb / max(1.0, float(np.percentile(rgb, 99.5)))
@@ -69,10 +77,7 @@ def write_raster_preview(
     """A PNG preview of an RGB GeoTIFF (read decimated, never whole)."""
     import cv2
 
-    with open_raster(raster_path) as ds:
-        scale = max(1.0, max(ds.width, ds.height) / max_pixels)
-        shape = (int(ds.height / scale), int(ds.width / scale))
-        data = ds.read([1, 2, 3], out_shape=(3, *shape), resampling=Resampling.average)
+    data, _ = read_decimated(raster_path, [1, 2, 3], max_pixels=max_pixels)
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     cv2.imwrite(str(path), np.moveaxis(data, 0, -1)[..., ::-1])
