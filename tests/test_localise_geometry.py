@@ -21,7 +21,7 @@ from reefcensus.localise import (
 )
 from reefcensus.localise.camera import distort_normalised, undistort_normalised
 from reefcensus.survey.crs import parse_crs
-from reefcensus.survey.survey import Survey
+from reefcensus.survey.survey import IMAGE_COLUMNS, Survey
 from reefcensus.types import Camera
 
 K = [[500.0, 0.0, 319.5], [0.0, 500.0, 239.5], [0.0, 0.0, 1.0]]
@@ -39,19 +39,7 @@ def plane(z=0.0, half=50.0, slope=(0.0, 0.0)):
 
 
 def images(*rows):
-    cols = [
-        "image_id",
-        "path",
-        "timestamp",
-        "camera_id",
-        "x",
-        "y",
-        "z",
-        "roll",
-        "pitch",
-        "heading",
-        "altitude",
-    ]
+    cols = IMAGE_COLUMNS
     return pd.DataFrame([dict(zip(cols, r, strict=True)) for r in rows], columns=cols)
 
 
