@@ -376,7 +376,120 @@ def bench_localise_workers() -> dict:
     }
 
 
+def _write_mosaic(path: str, width: int, height: int, strip: tuple[int, int] | None = None):
+    """A textured RGB GeoTIFF (tiled, deflate), data only in rows ``strip`` when given."""
+    import rasterio
+    from rasterio.transform import from_origin
+    from rasterio.windows import Window
+
+    rng = np.random.default_rng(0)
+    block = rng.integers(30, 220, size=(3, 512, 512)).astype(np.uint8)
+    r0, r1 = strip or (0, height)
+    with rasterio.open(
+        path,
+        "w",
+        driver="GTiff",
+        width=width,
+        height=height,
+        count=3,
+        dtype="uint8",
+        crs="EPSG:32755",
+        transform=from_origin(500000, 8000000, 0.005, 0.005),
+        nodata=0,
+        tiled=True,
+        blockxsize=512,
+        blockysize=512,
+        compress="deflate",
+        SPARSE_OK=True,
+    ) as ds:
+        for r in range(r0, r1, 512):
+            for c in range(0, width, 512):
+                h, w = min(512, r1 - r), min(512, width - c)
+                ds.write(block[:, :h, :w], window=Window(c, r, w, h))
+
+
+def _peak_rss_child(mosaic: str) -> None:
+    import resource
+
+    import torch
+
+    from reefcensus.detect.model import DetectorSpec, build_detector
+    from reefcensus.detect.predict import Detector, predict_mosaic
+
+    torch.manual_seed(0)
+    det = Detector(
+        build_detector(DetectorSpec(labels=("urchin",), tile_size=256)).eval(),
+        DetectorSpec(labels=("urchin",), tile_size=256),
+    )
+    _, summary = predict_mosaic(det, mosaic, show_progress=False)
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024  # kB -> MB on Linux
+    print(
+        json.dumps(
+            {"peak_rss_mb": peak, **{k: summary[k] for k in ("tiles", "tiles_nodata", "seconds")}}
+        )
+    )
+
+
+def bench_mosaic_inference() -> dict:
+    """Tiled mosaic inference (read, batch, merge, georeference) vs the bare model forward
+    pass on the same tiles in memory; and peak RSS on a 30,000 x 30,000 px mosaic (survey
+    strip of 1,536 rows with data, the rest nodata) in a child process."""
+    import subprocess
+    import sys
+
+    import torch
+
+    from reefcensus.detect.data import read_tile, tile_grid, to_tensor
+    from reefcensus.detect.model import DetectorSpec, build_detector
+    from reefcensus.detect.predict import Detector, predict_mosaic
+
+    torch.manual_seed(0)
+    spec = DetectorSpec(labels=("urchin",), tile_size=256)
+    det = Detector(build_detector(spec).eval(), spec)
+    with tempfile.TemporaryDirectory() as tmp:
+        small = f"{tmp}/small.tif"
+        _write_mosaic(small, 2048, 2048)
+        import rasterio
+
+        with rasterio.open(small) as ds:
+            grid = tile_grid(ds.width, ds.height, 256, 64)
+            tiles = [to_tensor(read_tile(ds, c, r, 256)[0]) for c, r in grid]
+
+        def bare():
+            with torch.inference_mode():
+                for i in range(0, len(tiles), 8):
+                    det.model(tiles[i : i + 8])
+
+        t_bare = best_of(bare, 2)
+        t_tiled = best_of(lambda: predict_mosaic(det, small, batch_size=8, show_progress=False), 2)
+        big = f"{tmp}/big.tif"
+        t0 = time.perf_counter()
+        _write_mosaic(big, 30_000, 30_000, strip=(14_000, 15_536))
+        t_write = time.perf_counter() - t0
+        child = subprocess.run(
+            [sys.executable, __file__, "--rss-child", big],
+            capture_output=True,
+            text=True,
+            check=True,
+        )
+        rss = json.loads(child.stdout.strip().splitlines()[-1])
+    return {
+        "name": "mosaic_inference",
+        "tiles": len(tiles),
+        "tile_size": 256,
+        "bare_forward_tiles_per_s": len(tiles) / t_bare,
+        "tiled_inference_tiles_per_s": len(tiles) / t_tiled,
+        "throughput_ratio": t_bare / t_tiled,
+        "target_ratio": 0.9,
+        "big_mosaic_px": [30_000, 30_000],
+        "big_mosaic_write_seconds": t_write,
+        "big_mosaic": rss,
+        "target_peak_rss_mb": 2048,
+    }
+
+
 BENCHMARKS = [
+    bench_mosaic_inference,
     bench_localise_workers,
     bench_complexity_rasters,
     bench_aggregate,
@@ -390,9 +503,16 @@ BENCHMARKS = [
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--out", type=Path, default=Path("bench-results"))
+    parser.add_argument("--only", help="run only the benchmark of this name")
+    parser.add_argument("--rss-child", help=argparse.SUPPRESS)
     args = parser.parse_args()
+    if args.rss_child:
+        _peak_rss_child(args.rss_child)
+        return
     args.out.mkdir(parents=True, exist_ok=True)
     for bench in BENCHMARKS:
+        if args.only and bench.__name__ != f"bench_{args.only}":
+            continue
         result = bench()
         result["machine"] = {"python": platform.python_version(), "cpu": platform.processor()}
         (args.out / f"{result['name']}.json").write_text(json.dumps(result, indent=2))

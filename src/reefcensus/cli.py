@@ -4,16 +4,15 @@ prints a short summary (or, with ``--json``, one JSON object on stdout)."""
 from __future__ import annotations
 
 import json
-import sys
 from pathlib import Path
 from typing import Annotated, Any
 
 import numpy as np
 import typer
-from rich.console import Console
 from rich.markup import escape
 
 from reefcensus import __version__
+from reefcensus.cli_common import JsonFlag, _emit, _fail, _read_detections, err
 from reefcensus.errors import ReefcensusError
 
 app = typer.Typer(
@@ -21,10 +20,6 @@ app = typer.Typer(
     add_completion=False,
     help="Detect, localise, count and map reef animals and habitat.",
 )
-err = Console(stderr=True)
-out = Console()
-
-JsonFlag = Annotated[bool, typer.Option("--json", help="Print one JSON object on stdout.")]
 
 
 def _version(value: bool) -> None:
@@ -43,19 +38,6 @@ def _main(
     ] = False,
 ) -> None:
     """reefcensus: benthic survey images to maps and counts."""
-
-
-def _emit(result: dict[str, Any], as_json: bool, lines: list[str]) -> None:
-    if as_json:
-        sys.stdout.write(json.dumps(result, default=str) + "\n")
-    else:
-        for line in lines:
-            out.print(line, highlight=False, soft_wrap=True)
-
-
-def _fail(exc: Exception) -> None:
-    err.print(f"[bold red]error:[/] {escape(str(exc))}", highlight=False)
-    raise typer.Exit(code=2)
 
 
 def _survey_lines(info: dict[str, Any]) -> list[str]:
@@ -135,21 +117,6 @@ def inspect(
         if k not in ("path", "kind", "format"):
             lines.append(f"  {k}: {escape(str(v))}")
     _emit(result, as_json, lines)
-
-
-def _read_detections(path: Path):
-    import pandas as pd
-
-    from reefcensus.survey import read_annotations
-
-    if path.suffix.lower() == ".parquet":
-        return pd.read_parquet(path)
-    result = read_annotations(path)
-    if len(result.rejected):
-        err.print(
-            f"{len(result.rejected)} annotation rows rejected while reading {path}", highlight=False
-        )
-    return result.table
 
 
 @app.command()
@@ -1088,6 +1055,46 @@ def experiment_calibration(
     )
 
 
+@experiment_app.command("finetune")
+def experiment_finetune(
+    checkpoint: Annotated[str, typer.Argument(help="generic checkpoint (file or bundled name)")],
+    surveys: Annotated[
+        list[str], typer.Argument(help="NAME=FOLDER or NAME=MOSAIC.tif of simulated surveys")
+    ],
+    annotations: Annotated[int, typer.Option(help="one-click site annotations")] = 43,
+    steps: Annotated[int, typer.Option(help="fine-tuning steps")] = 60,
+    seed: Annotated[int, typer.Option(help="random seed")] = 0,
+    output: Annotated[Path | None, typer.Option("-o", "--output", help="CSV of the table")] = None,
+    as_json: JsonFlag = False,
+) -> None:
+    """Thesis Table 4.1 in miniature: mAP@0.5 of a generic detector and of the same detector
+    fine-tuned on a few one-click annotations, per simulated survey."""
+    from reefcensus.detect.experiments import finetune_experiment
+
+    try:
+        pairs = dict(s.split("=", 1) for s in surveys)
+    except ValueError:
+        _fail(ReefcensusError(f"surveys must be NAME=PATH, got {surveys}"))
+    try:
+        table = finetune_experiment(
+            checkpoint, pairs, n_annotations=annotations, max_steps=steps, seed=seed
+        )
+    except (ReefcensusError, ValueError, FileNotFoundError) as exc:
+        _fail(exc)
+    if output is not None:
+        table.to_csv(output, index=False)
+    _emit(
+        {"table": table.to_dict("records"), "output": None if output is None else str(output)},
+        as_json,
+        [
+            "mAP@0.5 on the held-out half of each survey",
+            table[["survey", "generic", "finetuned", "gain", "n_annotations", "steps"]]
+            .round(3)
+            .to_string(index=False),
+        ],
+    )
+
+
 simulate_app = typer.Typer(no_args_is_help=True, help="Simulated surveys with known truth.")
 app.add_typer(simulate_app, name="simulate")
 
@@ -1125,6 +1132,23 @@ def simulate_detections(
             f"individuals in {result['images']} images -> {output}"
         ],
     )
+
+
+@simulate_app.command("shift")
+def simulate_shift(
+    mosaic: Annotated[Path, typer.Argument(help="mosaic GeoTIFF of a simulated survey")],
+    output: Annotated[Path, typer.Option("-o", "--output", help="shifted GeoTIFF")],
+    blur: Annotated[float, typer.Option(help="Gaussian blur sigma (px)")] = 1.2,
+    as_json: JsonFlag = False,
+) -> None:
+    """A darker, bluer, blurred copy of a mosaic: another "site" for fine-tuning tests."""
+    from reefcensus.simulate.shift import shift_domain
+
+    try:
+        path = shift_domain(mosaic, output, blur_sigma_px=blur)
+    except Exception as exc:  # rasterio errors name the file
+        _fail(exc)
+    _emit({"output": str(path)}, as_json, [f"shifted mosaic -> {path}"])
 
 
 @simulate_app.command("survey")
@@ -1236,6 +1260,11 @@ def demo(
         *(f"figure: {p}" for p in figures.values()),
     ]
     _emit(result, as_json, lines)
+
+
+from reefcensus.cli_detect import detect_app  # noqa: E402
+
+app.add_typer(detect_app, name="detect")
 
 
 def main() -> None:

@@ -195,3 +195,107 @@ def plot_raster(tif: Path, path: Path, title: str, label: str, points=None) -> P
     fig.savefig(path)
     plt.close(fig)
     return path
+
+
+def _save(fig, path) -> Path:
+    import matplotlib.pyplot as plt
+
+    path = Path(path)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+    return path
+
+
+def _pyplot():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def plot_detection_map(
+    mosaic_path: str | PathLike[str],
+    detections,
+    path: str | PathLike[str],
+    *,
+    truth=None,
+    max_pixels: int = 1200,
+    title: str | None = None,
+) -> Path:
+    """Detections (``x, y, label, score`` in the mosaic CRS) over the decimated mosaic,
+    with the truth as open circles when given."""
+    plt = _pyplot()
+    data, extent = read_decimated(mosaic_path, [1, 2, 3], max_pixels=max_pixels)
+    fig, ax = plt.subplots(figsize=(7, 6.5), dpi=120)
+    ax.imshow(np.moveaxis(data, 0, -1), extent=extent, interpolation="nearest")
+    colours = {"urchin": "yellow", "lobster": "cyan"}
+    for label, g in detections.groupby("label"):
+        ax.scatter(
+            g["x"],
+            g["y"],
+            s=14,
+            marker="s",
+            facecolors="none",
+            edgecolors=colours.get(str(label), "magenta"),
+            linewidths=1.0,
+            label=f"{label}: {len(g)} detected",
+        )
+    if truth is not None and len(truth):
+        ax.scatter(
+            truth["x"],
+            truth["y"],
+            s=40,
+            facecolors="none",
+            edgecolors="red",
+            linewidths=0.6,
+            label=f"truth: {len(truth)}",
+        )
+    ax.legend(loc="upper right", fontsize=8, framealpha=0.8)
+    ax.set_xlabel("Easting (m)")
+    ax.set_ylabel("Northing (m)")
+    ax.set_aspect("equal")
+    ax.ticklabel_format(useOffset=False, style="plain")
+    ax.tick_params(axis="x", labelrotation=30)
+    ax.set_title(title or f"{len(detections)} detections on {Path(mosaic_path).name}")
+    return _save(fig, path)
+
+
+def plot_roc(roc: dict, path: str | PathLike[str], *, title: str = "ROC of verified detections"):
+    """ROC curve with the threshold nearest (FPR=0, TPR=1) marked (thesis Fig. 5.4)."""
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(4.8, 4.5), dpi=120)
+    ax.plot(roc["fpr"], roc["tpr"], "-", color="C0", label=f"AUC {roc['auc']:.3f}")
+    ax.plot([0, 1], [0, 1], ":", color="grey", lw=0.8)
+    ax.plot(
+        [roc["best_fpr"]],
+        [roc["best_tpr"]],
+        "o",
+        color="C3",
+        label=f"threshold {roc['best_threshold']:.2f} (nearest (0, 1))",
+    )
+    ax.set_xlabel("false positive rate")
+    ax.set_ylabel("true positive rate")
+    ax.set_xlim(-0.02, 1.02)
+    ax.set_ylim(-0.02, 1.02)
+    ax.set_title(f"{title}\n{roc['n_true']} true, {roc['n_false']} false")
+    ax.legend(loc="lower right", fontsize=8)
+    return _save(fig, path)
+
+
+def plot_precision_recall(result: dict, path: str | PathLike[str]) -> Path:
+    """Precision-recall curves at IoU 0.5, one per class, with the AP in the legend."""
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(4.8, 4.5), dpi=120)
+    for label, (recall, precision) in result["pr"].items():
+        ax.plot(recall, precision, "-", label=f"{label}: AP {result['per_class'][label]:.3f}")
+    ax.set_xlabel("recall")
+    ax.set_ylabel("precision")
+    ax.set_xlim(0, 1.02)
+    ax.set_ylim(0, 1.02)
+    ax.set_title(f"precision-recall at IoU 0.5 (mAP {result['map']:.3f})")
+    ax.legend(loc="lower left", fontsize=8)
+    return _save(fig, path)

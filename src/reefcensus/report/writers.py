@@ -76,11 +76,15 @@ def write_geopackage(
     return path
 
 
-def write_table(df: pd.DataFrame, path: str | PathLike[str], crs: CRS, *, layer: str) -> Path:
+def write_table(
+    df: pd.DataFrame, path: str | PathLike[str], crs: CRS | None, *, layer: str
+) -> Path:
     """Write a table by the file's extension: ``.gpkg`` (layer in ``crs``), ``.parquet`` or
     ``.csv``."""
     suffix = Path(path).suffix.lower()
     if suffix == ".gpkg":
+        if crs is None:
+            raise InputError(path, "a GeoPackage needs a CRS", expected=".parquet or .csv")
         return write_geopackage(df, path, layer, crs)
     if suffix == ".parquet":
         return write_parquet(df, path)

@@ -577,6 +577,23 @@ def simulate_world(
         ["individual_id", "label", "timestamp", "x", "y", "z", "size_m", "heading"]
     ]
     tracks.to_csv(out / "truth" / "tracks.csv", index=False, float_format="%.6f")
+    # urchins in mosaic pixels (reefcensus convention), for one-click style training data;
+    # only those a person could click: imaged by the mosaic and not under a ledge's shelf
+    uc = urchins.x.to_numpy() / mres - 0.5
+    ur = (cfg.size_m - urchins.y.to_numpy()) / mres - 0.5
+    ic = np.clip(np.round(uc).astype(int), 0, m - 1)
+    ir = np.clip(np.round(ur).astype(int), 0, m - 1)
+    seen = covered.reshape(m, m)[ir, ic] & ~slab_cells.reshape(m, m)[ir, ic]
+    pd.DataFrame(
+        {
+            "image_id": "mosaic",
+            "u": uc[seen],
+            "v": ur[seen],
+            "label": URCHIN,
+            "individual_id": urchins.individual_id.to_numpy()[seen],
+            "size_px": urchins.size_m.to_numpy()[seen] / mres,
+        }
+    ).to_csv(out / "truth" / "mosaic_points.csv", index=False, float_format="%.3f")
     coco = _truth_boxes(frames, cameras, R, centres, urchins_w, lob_w, caster)
     (out / "truth" / "boxes_coco.json").write_text(json.dumps(coco, indent=1))
     q = cfg.quadrat_m

@@ -424,7 +424,8 @@ POINT_COLUMNS = ["image_id", "u", "v", "label"]
 
 
 def read_point_csv(path: str | PathLike[str], *, box_size_px: float | None = None) -> ReadResult:
-    """reefcensus point CSV: ``image_id, u, v, label`` [``score, timestamp, source``, any other
+    """reefcensus point CSV: ``image_id, u, v, label`` [``score, timestamp, source``,
+    ``xmin, ymin, xmax, ymax`` (a detections table saved as CSV keeps its boxes), any other
     columns, kept as text], pixels in reefcensus' convention.  ``box_size_px`` turns each
     point into a square box centred on it (the thesis's one-click annotation); without it
     boxes have zero size."""
@@ -435,6 +436,10 @@ def read_point_csv(path: str | PathLike[str], *, box_size_px: float | None = Non
     lines = raw["_line"].to_numpy()
     num = {"u": "u", "v": "v"}
     opt = {c: c for c in ("score", "timestamp") if c in raw.columns}
+    box_cols = ("xmin", "ymin", "xmax", "ymax")
+    has_boxes = box_size_px is None and all(c in raw.columns for c in box_cols)
+    if has_boxes:  # a detections table written as CSV keeps its boxes
+        num.update({c: c for c in box_cols})
     values, ok = numeric_columns(
         raw, {**num, **opt}, lines, rejects, optional=frozenset(opt), keep=keep
     )
@@ -459,8 +464,9 @@ def read_point_csv(path: str | PathLike[str], *, box_size_px: float | None = Non
     df["label"] = raw.loc[keep, "label"].astype(str)
     if "source" in raw.columns:
         df["source"] = raw.loc[keep, "source"].astype(str)
-    df["xmin"], df["xmax"] = df["u"] - half, df["u"] + half
-    df["ymin"], df["ymax"] = df["v"] - half, df["v"] + half
+    if not has_boxes:
+        df["xmin"], df["xmax"] = df["u"] - half, df["u"] + half
+        df["ymin"], df["ymax"] = df["v"] - half, df["v"] + half
     for col in raw.columns:  # extra columns (e.g. a target or track id) travel along
         if col not in df.columns and col != "_line":
             df[col] = raw.loc[keep, col].astype(str)

@@ -1,0 +1,468 @@
+"""Training and evaluation samples for the detector: raw images, mosaic tiles, augmentation.
+
+A sample is a :class:`Sample`: an RGB ``uint8`` array and its boxes in reefcensus pixel
+coordinates (origin at the centre of the top-left pixel, DESIGN.md section 4).  torchvision
+measures from the pixel corner, so :func:`to_torch_target` adds 0.5 and predictions lose it.
+
+Sources:
+
+- raw images with a detections table (any annotation format the readers accept),
+- mosaic tiles read through rasterio windows (tile size, overlap), boxes clipped to tiles,
+  nodata tiles skipped and counted,
+- point annotations turned into fixed-size boxes (the thesis's one-click annotation of
+  urchins) by :func:`points_to_boxes`, in pixels or in metres via the mosaic resolution.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator, Sequence
+from dataclasses import dataclass, field
+from os import PathLike
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from reefcensus.errors import InputError
+
+IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".tif", ".tiff", ".bmp")
+#: reefcensus pixel coordinates + this = torchvision (corner-origin) coordinates
+CENTRE_TO_CORNER = 0.5
+
+
+@dataclass(kw_only=True, eq=False)
+class Sample:
+    """One image or tile with its boxes.
+
+    image : (H, W, 3) uint8 RGB
+    boxes : (n, 4) float, xmin ymin xmax ymax in reefcensus pixel coordinates of ``image``
+    labels : (n,) int, indices into the detector's label list
+    key : image_id or tile id; offset : (col, row) of the tile in its mosaic
+    """
+
+    image: np.ndarray
+    boxes: np.ndarray
+    labels: np.ndarray
+    key: str
+    offset: tuple[int, int] = (0, 0)
+    meta: dict = field(default_factory=dict)
+
+
+# --------------------------------------------------------------------------- images
+def read_rgb(path: str | PathLike[str]) -> np.ndarray:
+    """An image file as (H, W, 3) uint8 RGB; an :class:`InputError` if it cannot be read."""
+    import cv2
+
+    img = cv2.imread(str(path), cv2.IMREAD_COLOR)
+    if img is None:
+        raise InputError(path, "cannot read image", expected="a PNG/JPEG/TIFF image file")
+    return np.ascontiguousarray(img[..., ::-1])
+
+
+def image_files(directory: str | PathLike[str]) -> dict[str, Path]:
+    """Image files in ``directory`` (recursively), by stem (the detections' image_id)."""
+    d = Path(directory)
+    if not d.is_dir():
+        raise InputError(d, "image directory not found", expected="a folder of images")
+    files: dict[str, Path] = {}
+    for p in sorted(d.rglob("*")):
+        if p.suffix.lower() in IMAGE_SUFFIXES and p.is_file():
+            if p.stem in files:
+                raise InputError(
+                    p, f"two images share the id '{p.stem}' ({files[p.stem]})", field="image_id"
+                )
+            files[p.stem] = p
+    if not files:
+        raise InputError(d, "no image files found", expected=f"files ending {IMAGE_SUFFIXES}")
+    return files
+
+
+def label_indices(labels: pd.Series, known: Sequence[str], source: str) -> np.ndarray:
+    """Label names to indices into ``known``; an error names labels the detector lacks."""
+    lookup = {name: i for i, name in enumerate(known)}
+    unknown = sorted(set(labels.astype(str)) - set(lookup))
+    if unknown:
+        raise InputError(
+            source,
+            f"labels {unknown} are not in the detector",
+            field="label",
+            expected=str(list(known)),
+        )
+    return labels.astype(str).map(lookup).to_numpy(dtype=np.int64)
+
+
+def image_samples(
+    annotations: pd.DataFrame,
+    files: dict[str, Path],
+    labels: Sequence[str],
+    *,
+    include_empty: bool = True,
+    source: str = "annotations",
+) -> list[Sample]:
+    """One sample per image: its boxes from ``annotations`` (detections table).
+
+    Images without annotations are negatives (kept when ``include_empty``).  An annotation
+    whose image is not among ``files`` is an error naming it, not silently dropped.
+    """
+    ann = annotations[annotations["label"].astype(str).isin(labels)]
+    missing = sorted(set(ann["image_id"].astype(str)) - set(files))
+    if missing:
+        raise InputError(
+            source,
+            f"{len(missing)} annotated images not found, e.g. {missing[:3]}",
+            field="image_id",
+            expected="an image file with that stem in the image folder",
+        )
+    groups = {k: g for k, g in ann.groupby(ann["image_id"].astype(str))}
+    keys = sorted(files) if include_empty else sorted(groups)
+    out = []
+    for key in keys:
+        g = groups.get(key)
+        img = read_rgb(files[key])
+        if g is None:
+            boxes, lab = np.zeros((0, 4)), np.zeros(0, dtype=np.int64)
+        else:
+            boxes = g[["xmin", "ymin", "xmax", "ymax"]].to_numpy(dtype=float)
+            lab = label_indices(g["label"], labels, source)
+        out.append(Sample(image=img, boxes=boxes, labels=lab, key=key))
+    return out
+
+
+# --------------------------------------------------------------------------- one click
+def points_to_boxes(
+    points: pd.DataFrame,
+    *,
+    box_size_px: float | None = None,
+    box_size_m: float | None = None,
+    resolution_m: float | None = None,
+) -> pd.DataFrame:
+    """Point annotations (u, v) to square boxes of a fixed size centred on each point.
+
+    Give the size in pixels, or in metres with the raster's ``resolution_m`` (m per pixel).
+    """
+    if (box_size_px is None) == (box_size_m is None):
+        raise ValueError("give exactly one of box_size_px and box_size_m")
+    if box_size_m is not None:
+        if resolution_m is None or not resolution_m > 0:
+            raise ValueError("box_size_m needs the raster resolution in m per pixel")
+        box_size_px = box_size_m / resolution_m
+    assert box_size_px is not None
+    if not box_size_px > 0:
+        raise ValueError(f"box size must be positive, got {box_size_px} px")
+    half = box_size_px / 2.0
+    out = points.copy()
+    out["xmin"], out["xmax"] = out["u"] - half, out["u"] + half
+    out["ymin"], out["ymax"] = out["v"] - half, out["v"] + half
+    return out
+
+
+# --------------------------------------------------------------------------- mosaic tiles
+def tile_offsets(length: int, tile: int, overlap: int) -> list[int]:
+    """Tile starts along one axis: step ``tile - overlap``, the last tile flush with the end."""
+    if overlap >= tile:
+        raise ValueError(f"overlap ({overlap}) must be smaller than the tile ({tile})")
+    if length <= tile:
+        return [0]
+    starts = list(range(0, length - tile, tile - overlap))
+    starts.append(length - tile)
+    return sorted(set(starts))
+
+
+def tile_grid(width: int, height: int, tile: int, overlap: int) -> list[tuple[int, int]]:
+    """``(col_off, row_off)`` of every tile covering a ``width`` x ``height`` raster."""
+    return [
+        (c, r)
+        for r in tile_offsets(height, tile, overlap)
+        for c in tile_offsets(width, tile, overlap)
+    ]
+
+
+def read_tile(ds, col: int, row: int, tile: int) -> tuple[np.ndarray, np.ndarray]:
+    """(tile, tile, 3) uint8 RGB and a (tile, tile) valid mask; outside the raster is invalid."""
+    from rasterio.windows import Window
+
+    w = Window(col, row, min(tile, ds.width - col), min(tile, ds.height - row))
+    data = ds.read(indexes=[1, 2, 3], window=w)
+    mask = ds.dataset_mask(window=w) > 0
+    rgb = np.zeros((tile, tile, 3), dtype=np.uint8)
+    valid = np.zeros((tile, tile), dtype=bool)
+    h, wd = data.shape[1:]
+    rgb[:h, :wd] = np.moveaxis(np.clip(data, 0, 255).astype(np.uint8), 0, -1)
+    valid[:h, :wd] = mask
+    return rgb, valid
+
+
+def check_mosaic(ds, path) -> None:
+    if ds.count < 3:
+        raise InputError(path, f"mosaic has {ds.count} band(s)", expected="an RGB GeoTIFF")
+
+
+def clip_boxes_to_tile(
+    boxes: np.ndarray, col: int, row: int, tile: int, *, min_visible: float = 0.5
+) -> tuple[np.ndarray, np.ndarray]:
+    """Boxes (mosaic pixels) in tile coordinates, clipped to the tile.
+
+    Returns the clipped boxes and the indices of the kept ones: a box is kept when at least
+    ``min_visible`` of its area lies inside the tile (a sliver would teach the detector that
+    a cut urchin is background, a dropped one does not).
+    """
+    if len(boxes) == 0:
+        return np.zeros((0, 4)), np.zeros(0, dtype=np.int64)
+    b = boxes - np.array([col, row, col, row], dtype=float)
+    lo, hi = -0.5, tile - 0.5
+    c = np.clip(b, lo, hi)
+    area = np.maximum(b[:, 2] - b[:, 0], 1e-9) * np.maximum(b[:, 3] - b[:, 1], 1e-9)
+    vis = np.maximum(c[:, 2] - c[:, 0], 0) * np.maximum(c[:, 3] - c[:, 1], 0)
+    keep = np.flatnonzero(vis / area >= min_visible)
+    return c[keep], keep
+
+
+def mosaic_samples(
+    mosaic_path: str | PathLike[str],
+    annotations: pd.DataFrame,
+    labels: Sequence[str],
+    *,
+    tile_size: int = 256,
+    overlap_px: int = 32,
+    min_visible: float = 0.5,
+    empty_tiles: float = 0.25,
+    annotated_region_only: bool = True,
+    only_tiles: Sequence[tuple[int, int]] | None = None,
+    seed: int = 0,
+) -> tuple[list[Sample], dict]:
+    """Training tiles of a photomosaic with the annotations (mosaic pixels) clipped to them.
+
+    Tiles holding no annotation are negatives; a share ``empty_tiles`` of them (seeded) is
+    kept.  With ``annotated_region_only`` only tiles inside the bounding box of the
+    annotations are used (a site annotated in part does not teach that its unannotated
+    animals are background).  ``only_tiles`` restricts the tiles to those ``(col, row)``
+    offsets (e.g. the tiles a person annotated completely).  Returns the samples and counts
+    (tiles, nodata, empty kept).
+    """
+    import rasterio
+
+    path = Path(mosaic_path)
+    ann = annotations[annotations["label"].astype(str).isin(labels)]
+    boxes = ann[["xmin", "ymin", "xmax", "ymax"]].to_numpy(dtype=float)
+    lab = label_indices(ann["label"], labels, str(path)) if len(ann) else np.zeros(0, np.int64)
+    rng = np.random.default_rng(seed)
+    out: list[Sample] = []
+    counts = {"tiles": 0, "nodata": 0, "empty_kept": 0, "empty_skipped": 0, "outside": 0}
+    with rasterio.open(path) as ds:
+        check_mosaic(ds, path)
+        grid = tile_grid(ds.width, ds.height, tile_size, overlap_px)
+        if only_tiles is not None:
+            grid = [tuple(t) for t in only_tiles]  # type: ignore[misc]
+        if annotated_region_only and len(boxes):
+            x0, y0 = boxes[:, 0].min(), boxes[:, 1].min()
+            x1, y1 = boxes[:, 2].max(), boxes[:, 3].max()
+        for col, row in grid:
+            counts["tiles"] += 1
+            if annotated_region_only and len(boxes):
+                if col > x1 or row > y1 or col + tile_size < x0 or row + tile_size < y0:
+                    counts["outside"] += 1
+                    continue
+            clipped, keep = clip_boxes_to_tile(boxes, col, row, tile_size, min_visible=min_visible)
+            if len(keep) == 0:
+                if rng.uniform() >= empty_tiles:
+                    counts["empty_skipped"] += 1
+                    continue
+            rgb, valid = read_tile(ds, col, row, tile_size)
+            if not valid.any():
+                counts["nodata"] += 1
+                continue
+            if len(keep) == 0:
+                counts["empty_kept"] += 1
+            out.append(
+                Sample(
+                    image=rgb,
+                    boxes=clipped,
+                    labels=lab[keep],
+                    key=f"{path.stem}_c{col}_r{row}",
+                    offset=(col, row),
+                )
+            )
+    return out, counts
+
+
+# --------------------------------------------------------------------------- augmentation
+def augment(sample: Sample, rng: np.random.Generator) -> Sample:
+    """A random flip / 90-degree rotation and brightness/colour jitter (downward imagery has
+    no up, so every orientation is as likely)."""
+    img, b = sample.image, sample.boxes.copy()
+    h, w = img.shape[:2]
+    if rng.uniform() < 0.5:  # left-right
+        img = img[:, ::-1]
+        b[:, [0, 2]] = (w - 1) - b[:, [2, 0]]
+    if rng.uniform() < 0.5:  # up-down
+        img = img[::-1]
+        b[:, [1, 3]] = (h - 1) - b[:, [3, 1]]
+    for _ in range(int(rng.integers(0, 4))):  # np.rot90: (x, y) -> (y, W-1-x)
+        h, w = img.shape[:2]
+        img = np.rot90(img)
+        b = np.column_stack([b[:, 1], (w - 1) - b[:, 2], b[:, 3], (w - 1) - b[:, 0]])
+    gain = rng.uniform(0.75, 1.25) * rng.uniform(0.9, 1.1, size=3)
+    contrast = rng.uniform(0.8, 1.2)
+    f = img.astype(np.float32)
+    mean = f.mean()
+    f = (f - mean) * contrast + mean
+    f = np.clip(f * gain[None, None, :], 0, 255).astype(np.uint8)
+    return Sample(
+        image=np.ascontiguousarray(f),
+        boxes=b.reshape(-1, 4),
+        labels=sample.labels,
+        key=sample.key,
+        offset=sample.offset,
+        meta=sample.meta,
+    )
+
+
+# --------------------------------------------------------------------------- torch
+def to_tensor(image: np.ndarray):
+    import torch
+
+    return torch.from_numpy(np.ascontiguousarray(image)).permute(2, 0, 1).float().div_(255.0)
+
+
+def to_torch_target(sample: Sample) -> dict:
+    import torch
+
+    boxes = torch.as_tensor(sample.boxes + CENTRE_TO_CORNER, dtype=torch.float32).reshape(-1, 4)
+    labels = torch.as_tensor(np.array(sample.labels, dtype=np.int64))
+    return {"boxes": boxes, "labels": labels}
+
+
+def batches(items: Sequence, size: int) -> Iterator[Sequence]:
+    for i in range(0, len(items), size):
+        yield items[i : i + size]
+
+
+def split_samples(
+    samples: list[Sample], val_fraction: float, seed: int
+) -> tuple[list[Sample], list[Sample]]:
+    """A seeded random split into training and validation samples."""
+    if not 0 <= val_fraction < 1:
+        raise ValueError(f"val_fraction must be in [0, 1), got {val_fraction}")
+    n_val = round(len(samples) * val_fraction)
+    order = np.random.default_rng(seed).permutation(len(samples))
+    val = [samples[i] for i in sorted(order[:n_val])]
+    train = [samples[i] for i in sorted(order[n_val:])]
+    return train, val
+
+
+def _read(path) -> pd.DataFrame:
+    from reefcensus.survey.annotations import read_annotations
+
+    if Path(path).suffix.lower() == ".parquet":
+        return pd.read_parquet(path)
+    result = read_annotations(path)
+    if len(result.rejected):
+        first = result.rejected.iloc[0]
+        raise InputError(
+            path,
+            f"{len(result.rejected)} annotation rows could not be used, first: "
+            f"{first.get('reason', '')}",
+            line=None if pd.isna(first.get("line")) else int(first["line"]),
+            expected="valid annotations (fix or remove those rows)",
+        )
+    return result.table
+
+
+def _sized(table: pd.DataFrame, path, box_size_px, box_size_m, resolution_m) -> pd.DataFrame:
+    """Give zero-size (point) annotations a fixed box size; boxes keep theirs."""
+    w = (table["xmax"] - table["xmin"]).to_numpy()
+    h = (table["ymax"] - table["ymin"]).to_numpy()
+    points = (w <= 0) | (h <= 0)
+    if not points.any():
+        return table
+    if box_size_px is None and box_size_m is None:
+        raise InputError(
+            path,
+            f"{int(points.sum())} annotations are points without a box size",
+            field="box_size",
+            expected="--box-size PIXELS or --box-size-m METRES for one-click annotations",
+        )
+    sized = points_to_boxes(
+        table[points],
+        box_size_px=box_size_px,
+        box_size_m=box_size_m,
+        resolution_m=resolution_m,
+    )
+    out = table.copy()
+    out.loc[points, ["xmin", "ymin", "xmax", "ymax"]] = sized[["xmin", "ymin", "xmax", "ymax"]]
+    return out
+
+
+def training_samples(
+    *,
+    labels: Sequence[str] | None = None,
+    images: str | PathLike[str] | None = None,
+    annotations: str | PathLike[str] | pd.DataFrame | None = None,
+    mosaic: str | PathLike[str] | None = None,
+    mosaic_annotations: str | PathLike[str] | pd.DataFrame | None = None,
+    box_size_px: float | None = None,
+    box_size_m: float | None = None,
+    tile_size: int = 256,
+    overlap_px: int = 64,
+    include_empty: bool = True,
+    seed: int = 0,
+) -> tuple[list[Sample], dict]:
+    """Samples from raw images with their annotations and/or a mosaic with its annotations.
+
+    Annotation files may be in any format the readers accept; point annotations (zero
+    size) get square boxes of ``box_size_px`` pixels or ``box_size_m`` metres (through the
+    mosaic resolution).  ``labels`` default to those found.  Returns the samples and a
+    summary (labels, counts per source, tile counts, median box size in pixels).
+    """
+    if images is None and mosaic is None:
+        raise ValueError("give raw images with annotations, a mosaic with annotations, or both")
+    tables = {}
+    if images is not None:
+        if annotations is None:
+            raise ValueError("raw images need an annotations file")
+        a = annotations if isinstance(annotations, pd.DataFrame) else _read(annotations)
+        tables["images"] = _sized(a, annotations, box_size_px, None, None)
+    if mosaic is not None:
+        if mosaic_annotations is None:
+            raise ValueError("a mosaic needs an annotations file (mosaic pixels)")
+        import rasterio
+
+        with rasterio.open(mosaic) as ds:
+            res = float(abs(ds.transform.a))
+        m = (
+            mosaic_annotations
+            if isinstance(mosaic_annotations, pd.DataFrame)
+            else _read(mosaic_annotations)
+        )
+        tables["mosaic"] = _sized(m, mosaic_annotations, box_size_px, box_size_m, res)
+    found = sorted({str(v) for t in tables.values() for v in t["label"].unique()})
+    labels = found if labels is None else list(labels)
+    samples: list[Sample] = []
+    summary: dict = {"labels": labels}
+    if "images" in tables:
+        s = image_samples(
+            tables["images"],
+            image_files(images),  # type: ignore[arg-type]
+            labels,
+            include_empty=include_empty,
+            source=str(annotations) if not isinstance(annotations, pd.DataFrame) else "images",
+        )
+        samples += s
+        summary["image_samples"] = len(s)
+    if "mosaic" in tables:
+        s, counts = mosaic_samples(
+            mosaic,  # type: ignore[arg-type]
+            tables["mosaic"],
+            labels,
+            tile_size=tile_size,
+            overlap_px=overlap_px,
+            seed=seed,
+        )
+        samples += s
+        summary["mosaic_tiles"] = counts
+    boxes = np.concatenate([s.boxes for s in samples]) if samples else np.zeros((0, 4))
+    summary["boxes"] = len(boxes)
+    if len(boxes):
+        size = np.sqrt((boxes[:, 2] - boxes[:, 0]) * (boxes[:, 3] - boxes[:, 1]))
+        summary["median_box_px"] = float(np.median(size))
+    return samples, summary

@@ -1,0 +1,370 @@
+"""Detector inference on raw images and on photomosaics of any size, and the temporal
+consistency filter for raw-image detections.
+
+Mosaics are read tile by tile through rasterio windows, so memory is bounded by the tile
+batch, not the mosaic.  Detections are merged across tile borders by *ownership*: every
+tile owns the pixels nearer its centre than any other tile's (per axis), and a detection is
+kept only from the tile that owns its centre.  When the overlap is at least the object size,
+the owning tile saw the whole object, so no object is lost or counted twice; a class-wise
+NMS then removes duplicates within a tile.
+"""
+
+from __future__ import annotations
+
+import time
+from functools import lru_cache
+from os import PathLike
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from reefcensus.detect.data import (
+    CENTRE_TO_CORNER,
+    batches,
+    check_mosaic,
+    read_rgb,
+    read_tile,
+    tile_offsets,
+    to_tensor,
+)
+from reefcensus.detect.model import DetectorSpec, load_checkpoint
+from reefcensus.errors import InputError, MissingDependencyError
+from reefcensus.progress import progress
+from reefcensus.survey.annotations import detections_frame
+
+
+class Detector:
+    """A loaded detector: the torchvision model, its spec and where it came from."""
+
+    def __init__(self, model, spec: DetectorSpec, meta: dict | None = None) -> None:
+        self.model, self.spec, self.meta = model, spec, meta or {}
+
+    @classmethod
+    def load(cls, name_or_path: str | PathLike[str], *, device=None) -> Detector:
+        model, spec, meta = load_checkpoint(name_or_path, device=device)
+        return cls(model, spec, meta)
+
+    @property
+    def labels(self) -> tuple[str, ...]:
+        return self.spec.labels
+
+    @property
+    def device(self):
+        return next(self.model.parameters()).device
+
+
+def _as_detector(detector: Detector | str | PathLike[str], device=None) -> Detector:
+    return detector if isinstance(detector, Detector) else Detector.load(detector, device=device)
+
+
+def predict_arrays(
+    detector: Detector,
+    images: list[np.ndarray],
+    *,
+    batch_size: int = 4,
+    score_threshold: float = 0.3,
+) -> list[dict[str, np.ndarray]]:
+    """Run the model on RGB uint8 arrays; per image ``boxes`` (n, 4) in reefcensus pixel
+    coordinates, ``scores`` (n,) and ``labels`` (n,) indices into ``detector.labels``."""
+    import torch
+
+    model, dev = detector.model, detector.device
+    was_training = model.training
+    model.eval()
+    out = []
+    with torch.inference_mode():
+        for chunk in batches(images, batch_size):
+            res = model([to_tensor(im).to(dev) for im in chunk])
+            for r in res:
+                keep = r["scores"] >= score_threshold
+                out.append(
+                    {
+                        "boxes": r["boxes"][keep].cpu().numpy().astype(float) - CENTRE_TO_CORNER,
+                        "scores": r["scores"][keep].cpu().numpy().astype(float),
+                        "labels": r["labels"][keep].cpu().numpy().astype(np.int64),
+                    }
+                )
+    if was_training:
+        model.train()
+    return out
+
+
+def _table(results: list[dict], keys: list[str], labels, **columns) -> pd.DataFrame:
+    rows: dict[str, list] = {k: [] for k in ("image_id", "label", "score", "xmin", "ymin")}
+    rows.update({"xmax": [], "ymax": []})
+    for key, r in zip(keys, results, strict=True):
+        n = len(r["scores"])
+        rows["image_id"] += [key] * n
+        rows["label"] += [labels[i] for i in r["labels"]]
+        rows["score"] += r["scores"].tolist()
+        for j, c in enumerate(("xmin", "ymin", "xmax", "ymax")):
+            rows[c] += r["boxes"][:, j].tolist()
+    return detections_frame(pd.DataFrame(rows), **columns)
+
+
+# --------------------------------------------------------------------------- raw images
+def image_table(images: pd.DataFrame | str | PathLike[str], base: Path | None = None):
+    """``image_id, path, timestamp`` from a survey images table or an image folder."""
+    from reefcensus.detect.data import image_files
+
+    if isinstance(images, pd.DataFrame):
+        t = images[["image_id", "path"]].copy()
+        t["timestamp"] = images["timestamp"] if "timestamp" in images else np.nan
+        if base is not None:
+            t["path"] = [str(base / p) for p in t["path"]]
+        return t.reset_index(drop=True)
+    files = image_files(images)
+    return pd.DataFrame(
+        {"image_id": list(files), "path": [str(p) for p in files.values()], "timestamp": np.nan}
+    )
+
+
+def predict_images(
+    detector: Detector | str | PathLike[str],
+    images: pd.DataFrame | str | PathLike[str],
+    *,
+    base: str | PathLike[str] | None = None,
+    batch_size: int = 4,
+    score_threshold: float = 0.3,
+    device=None,
+    show_progress: bool = True,
+) -> pd.DataFrame:
+    """Detections on raw images (source = image), in the images' order.
+
+    ``images`` is a survey images table (``image_id, path[, timestamp]``, paths relative to
+    ``base``) or an image folder.  A missing or unreadable image is an error naming it.
+    """
+    det = _as_detector(detector, device)
+    table = image_table(images, None if base is None else Path(base))
+    parts = []
+    n = max(batch_size * 4, 1)
+    chunks = [table.iloc[i : i + n] for i in range(0, len(table), n)]
+    for chunk in progress(chunks, description="detecting in images", enabled=show_progress):
+        arrays = [read_rgb(p) for p in chunk["path"]]
+        res = predict_arrays(det, arrays, batch_size=batch_size, score_threshold=score_threshold)
+        t = _table(res, chunk["image_id"].astype(str).tolist(), det.labels, source="image")
+        stamp = dict(zip(chunk["image_id"].astype(str), chunk["timestamp"], strict=True))
+        t["timestamp"] = t["image_id"].map(stamp).astype(float)
+        parts.append(t)
+    out = pd.concat(parts, ignore_index=True) if parts else _table([], [], det.labels)
+    out["detection_id"] = np.arange(len(out), dtype=np.int64)
+    return out
+
+
+@lru_cache(maxsize=2)
+def _worker_detector(path: str, mtime: float) -> Detector:
+    return Detector.load(path, device="cpu")
+
+
+def _predict_chunk(path, mtime, table, batch_size, score_threshold) -> pd.DataFrame:
+    return predict_images(
+        _worker_detector(path, mtime),
+        table,
+        batch_size=batch_size,
+        score_threshold=score_threshold,
+        show_progress=False,
+    )
+
+
+def predict_images_dask(
+    checkpoint: str | PathLike[str],
+    images: pd.DataFrame | str | PathLike[str],
+    *,
+    base: str | PathLike[str] | None = None,
+    workers: int = 2,
+    scheduler: str | None = None,
+    chunk_images: int = 64,
+    batch_size: int = 4,
+    score_threshold: float = 0.3,
+) -> pd.DataFrame:
+    """:func:`predict_images` over dask workers (each loads the checkpoint once, on CPU);
+    the result equals the serial one."""
+    try:
+        from dask.distributed import Client, LocalCluster
+    except ImportError:
+        raise MissingDependencyError("dask[distributed]", "dist", "Parallel detection") from None
+    from reefcensus.detect.model import resolve_checkpoint
+
+    path = str(resolve_checkpoint(checkpoint).resolve())
+    mtime = Path(path).stat().st_mtime
+    table = image_table(images, None if base is None else Path(base))
+    cluster = None
+    if scheduler is None:
+        cluster = LocalCluster(
+            n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None
+        )
+    client = Client(cluster if cluster is not None else scheduler)
+    try:
+        futures = [
+            client.submit(
+                _predict_chunk, path, mtime, chunk, batch_size, score_threshold, pure=False
+            )
+            for chunk in (
+                table.iloc[i : i + chunk_images] for i in range(0, len(table), chunk_images)
+            )
+        ]
+        parts = client.gather(futures)
+    finally:
+        client.close()
+        if cluster is not None:
+            cluster.close()
+    out = pd.concat(parts, ignore_index=True)
+    out["detection_id"] = np.arange(len(out), dtype=np.int64)
+    return out
+
+
+# --------------------------------------------------------------------------- mosaics
+def _owner_bounds(offsets: list[int], tile: int, length: int) -> dict[int, tuple[float, float]]:
+    """Per tile start, the pixel range [lo, hi) it owns: nearer its centre than any other's."""
+    centres = np.array(offsets, float) + tile / 2.0
+    mids = (centres[1:] + centres[:-1]) / 2.0
+    lo = np.concatenate([[-np.inf], mids])
+    hi = np.concatenate([mids, [np.inf]])
+    return {o: (float(a), float(b)) for o, a, b in zip(offsets, lo, hi, strict=True)}
+
+
+def predict_mosaic(
+    detector: Detector | str | PathLike[str],
+    mosaic_path: str | PathLike[str],
+    *,
+    tile_size: int | None = None,
+    overlap_px: int | None = None,
+    batch_size: int = 8,
+    score_threshold: float = 0.3,
+    nms_iou: float = 0.5,
+    device=None,
+    show_progress: bool = True,
+) -> tuple[pd.DataFrame, dict]:
+    """Detections on a photomosaic of any size (source = mosaic), georeferenced.
+
+    Tiles of ``tile_size`` (default: the detector's) overlapping by ``overlap_px``
+    (default: twice the detector's box size, at least 32) are read and run in batches;
+    all-nodata tiles are skipped.  Box centres are georeferenced through the GeoTIFF
+    transform (``x``, ``y`` in the mosaic CRS).  Returns the table and a summary (tiles run,
+    tiles skipped, seconds, tiles per second).
+    """
+    import rasterio
+    import torch
+    from torchvision.ops import batched_nms
+
+    from reefcensus.survey.raster import pixel_centre_to_world
+
+    det = _as_detector(detector, device)
+    tile = int(tile_size or det.spec.tile_size)
+    overlap = int(overlap_px if overlap_px is not None else max(32, 2 * det.spec.box_size_px))
+    path = Path(mosaic_path)
+    if not path.is_file():
+        raise InputError(path, "mosaic not found", expected="an RGB GeoTIFF")
+    t0 = time.perf_counter()
+    boxes, scores, labels, tiles = [], [], [], []
+    summary: dict = {"tiles": 0, "tiles_nodata": 0, "tile_size": tile, "overlap_px": overlap}
+    with rasterio.open(path) as ds:
+        check_mosaic(ds, path)
+        cols = tile_offsets(ds.width, tile, overlap)
+        rows = tile_offsets(ds.height, tile, overlap)
+        own_c, own_r = _owner_bounds(cols, tile, ds.width), _owner_bounds(rows, tile, ds.height)
+        grid = [(c, r) for r in rows for c in cols]
+        transform, crs = ds.transform, ds.crs
+        for chunk in progress(
+            list(batches(grid, batch_size)),
+            description="detecting in mosaic tiles",
+            enabled=show_progress,
+        ):
+            arrays, where = [], []
+            for c, r in chunk:
+                rgb, valid = read_tile(ds, c, r, tile)
+                if not valid.any():
+                    summary["tiles_nodata"] += 1
+                    continue
+                arrays.append(rgb)
+                where.append((c, r))
+            if not arrays:
+                continue
+            summary["tiles"] += len(arrays)
+            res = predict_arrays(
+                det, arrays, batch_size=batch_size, score_threshold=score_threshold
+            )
+            for (c, r), p in zip(where, res, strict=True):
+                b = p["boxes"] + np.array([c, r, c, r], float)
+                u, v = (b[:, 0] + b[:, 2]) / 2, (b[:, 1] + b[:, 3]) / 2
+                (clo, chi), (rlo, rhi) = own_c[c], own_r[r]
+                keep = (u >= clo) & (u < chi) & (v >= rlo) & (v < rhi)
+                boxes.append(b[keep])
+                scores.append(p["scores"][keep])
+                labels.append(p["labels"][keep])
+                tiles += [f"c{c}_r{r}"] * int(keep.sum())
+    if boxes and sum(len(b) for b in boxes):
+        b_all = np.concatenate(boxes)
+        s_all, l_all = np.concatenate(scores), np.concatenate(labels)
+        keep = batched_nms(
+            torch.as_tensor(b_all), torch.as_tensor(s_all), torch.as_tensor(l_all), nms_iou
+        ).numpy()
+        keep = np.sort(keep)
+        result = {"boxes": b_all[keep], "scores": s_all[keep], "labels": l_all[keep]}
+        tile_ids = [tiles[i] for i in keep]
+        summary["suppressed_by_nms"] = int(len(b_all) - len(keep))
+    else:
+        result = {"boxes": np.zeros((0, 4)), "scores": np.zeros(0), "labels": np.zeros(0, int)}
+        tile_ids = []
+        summary["suppressed_by_nms"] = 0
+    table = _table([result], [path.stem], det.labels, source="mosaic")
+    table["tile_id"] = tile_ids
+    x, y = pixel_centre_to_world(transform, table["u"].to_numpy(), table["v"].to_numpy())
+    table["x"], table["y"] = x, y
+    seconds = time.perf_counter() - t0
+    summary.update(
+        detections=len(table),
+        seconds=seconds,
+        tiles_per_s=summary["tiles"] / seconds if seconds > 0 else float("nan"),
+        crs=None if crs is None else crs.to_string(),
+    )
+    return table, summary
+
+
+# --------------------------------------------------------------------------- temporal
+def temporal_filter(
+    localised: pd.DataFrame,
+    *,
+    k: int = 1,
+    window_frames: int = 2,
+    max_distance_m: float = 0.5,
+) -> tuple[pd.DataFrame, pd.DataFrame]:
+    """Keep raw-image detections confirmed in ``k`` neighbouring frames (thesis 5.3.2).
+
+    False positives are sporadic; true detections recur in successive frames.  A detection
+    is kept when at least ``k`` other frames within ``window_frames`` of its own (frames
+    ordered by timestamp) hold a localised detection of the same label within
+    ``max_distance_m``.  ``localised`` needs ``image_id, timestamp, label, x, y`` (and
+    ``status``: rows not 'hit' are rejected as not localised).  Returns ``(kept, rejected)``
+    with a ``reason`` column on the rejected rows.
+    """
+    from scipy.spatial import cKDTree
+
+    if k < 0 or window_frames < 1 or not max_distance_m > 0:
+        raise ValueError("need k >= 0, window_frames >= 1 and max_distance_m > 0")
+    df = localised.reset_index(drop=True)
+    ok = np.isfinite(df["x"].to_numpy(float)) & np.isfinite(df["y"].to_numpy(float))
+    if "status" in df:
+        ok &= (df["status"] == "hit").to_numpy()
+    frames = df[["image_id", "timestamp"]].drop_duplicates("image_id").sort_values("timestamp")
+    frame_no = dict(zip(frames["image_id"], np.arange(len(frames)), strict=True))
+    f = df["image_id"].map(frame_no).to_numpy()
+    confirmations = np.zeros(len(df), dtype=np.int64)
+    for _, g in df[ok].groupby("label"):
+        idx = g.index.to_numpy()
+        xy = g[["x", "y"]].to_numpy(float)
+        tree = cKDTree(xy)
+        for i, near in zip(idx, tree.query_ball_point(xy, max_distance_m), strict=True):
+            df_ = np.abs(f[idx[near]] - f[i])
+            confirmations[i] = len(set(f[idx[near]][(df_ > 0) & (df_ <= window_frames)]))
+    df["confirmations"] = confirmations
+    keep = ok & (confirmations >= k)
+    rejected = df[~keep].copy()
+    rejected["reason"] = np.where(
+        ok[~keep],
+        f"confirmed in fewer than {k} of the {window_frames} neighbouring frames each side "
+        f"within {max_distance_m} m",
+        "not localised",
+    )
+    return df[keep].reset_index(drop=True), rejected.reset_index(drop=True)

@@ -1,0 +1,40 @@
+"""Shared helpers for the torch-based stages (detection, segmentation): the lazy import with
+a message naming the extra, the device chosen at run time, and seeding."""
+
+from __future__ import annotations
+
+import random
+from types import ModuleType
+
+import numpy as np
+
+from reefcensus.errors import MissingDependencyError
+
+
+def require_torch(feature: str) -> tuple[ModuleType, ModuleType]:
+    """``(torch, torchvision)``, or a :class:`MissingDependencyError` naming the ``ml`` extra."""
+    try:
+        import torch
+        import torchvision
+    except ImportError as e:
+        raise MissingDependencyError(e.name or "torch", "ml", feature) from None
+    return torch, torchvision
+
+
+def choose_device(device: str | None = None):
+    """``device`` if given ('cpu', 'cuda', 'cuda:1'); else CUDA when available, else CPU."""
+    torch, _ = require_torch("Choosing a device")
+    if device in (None, "", "auto"):
+        return torch.device("cuda" if torch.cuda.is_available() else "cpu")
+    dev = torch.device(device)
+    if dev.type == "cuda" and not torch.cuda.is_available():
+        raise ValueError(f"device '{device}' was asked for but CUDA is not available here")
+    return dev
+
+
+def seed_everything(seed: int) -> None:
+    """Seed Python, numpy and torch (CPU and CUDA) for a reproducible run."""
+    torch, _ = require_torch("Seeding")
+    random.seed(seed)
+    np.random.seed(seed % 2**32)  # noqa: NPY002 (third-party code that uses the global RNG)
+    torch.manual_seed(seed)
