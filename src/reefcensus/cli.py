@@ -1161,15 +1161,39 @@ def simulate_survey(
     stereo_baseline: Annotated[
         float | None, typer.Option(help="render a stereo rig with this baseline (m); default mono")
     ] = None,
+    set_: Annotated[
+        list[str] | None,
+        typer.Option(
+            "--set", help="override a world parameter, e.g. --set lobster_density_per_m2=0.3"
+        ),
+    ] = None,
     as_json: JsonFlag = False,
 ) -> None:
     """Render a synthetic reef survey (images, navigation, calibration, mesh, mosaic, DEM and
     truth) that `reefcensus info` and every reader accept."""
-    from reefcensus.simulate.world import PRESETS, simulate_world
+    import dataclasses
+
+    from reefcensus.simulate.world import PRESETS, WorldConfig, simulate_world
 
     if preset not in PRESETS:
         _fail(ReefcensusError(f"unknown preset {preset!r}; choose one of {sorted(PRESETS)}"))
     overrides: dict[str, Any] = {"stereo_baseline_m": stereo_baseline} if stereo_baseline else {}
+    fields = {f.name: f for f in dataclasses.fields(WorldConfig)}
+    for item in set_ or []:
+        key, _, value = item.partition("=")
+        if key not in fields or not value:
+            _fail(
+                ReefcensusError(
+                    f"--set {item!r}: expected NAME=VALUE, NAME one of {sorted(fields)}"
+                )
+            )
+        default = getattr(PRESETS[preset], key)
+        try:
+            overrides[key] = (
+                type(default)(value) if isinstance(default, (int, float, str)) else float(value)
+            )
+        except ValueError:
+            _fail(ReefcensusError(f"--set {item!r}: {value!r} is not a {type(default).__name__}"))
     result = simulate_world(output, preset, seed=seed, **overrides)
     _emit(
         result,
@@ -1188,12 +1212,13 @@ def demo(
         "demo-output"
     ),
     seed: Annotated[int, typer.Option(help="random seed of the synthetic survey")] = 0,
+    checkpoint: Annotated[str, typer.Option(help="detector checkpoint (file or name)")] = "demo",
+    score_threshold: Annotated[float, typer.Option(help="detector score threshold")] = 0.5,
     as_json: JsonFlag = False,
 ) -> None:
-    """Render the embedded synthetic survey and run the pipeline on it, with the report.
-
-    Until the detector stage lands, the pipeline is fed the survey's true boxes as its
-    detections (``truth/boxes_coco.json``)."""
+    """Render the embedded synthetic survey and run the whole pipeline on it, with the
+    report: the bundled 'demo' detector finds urchins in the mosaic and lobsters in the raw
+    images; the report compares everything with the survey's truth."""
     from reefcensus.pipeline.run import PipelineConfig, run_pipeline
     from reefcensus.report.figures import write_frame_with_boxes, write_raster_preview
     from reefcensus.simulate.world import simulate_world
@@ -1209,7 +1234,12 @@ def demo(
         cfg = PipelineConfig.model_validate(
             {
                 "seed": seed,
-                "detections": {"path": str(truth_boxes.resolve())},
+                "detections": {
+                    "checkpoint": checkpoint,
+                    "mosaic_labels": ["urchin"],
+                    "image_labels": ["lobster"],
+                    "score_threshold": score_threshold,
+                },
                 "aggregate": {"methods": {"urchin": "stationary", "lobster": "exact"}},
                 "sdm": {"label": "urchin"},
             }
@@ -1219,7 +1249,11 @@ def demo(
     except ReefcensusError as exc:
         _fail(exc)
     assert survey.mosaic_path is not None  # the demo always has one
-    busiest = truth["image_id"].value_counts().index[0]
+    import pandas as pd
+
+    detections = pd.read_parquet(out_dir / "run" / "detections.parquet")
+    lobsters = truth[truth["label"] == "lobster"]
+    busiest = (lobsters if len(lobsters) else truth)["image_id"].value_counts().index[0]
     frame = survey.images.set_index("image_id").loc[busiest, "path"]
     figures = {
         "overview": str(out_dir / "run" / "fig_overview.png"),
@@ -1227,8 +1261,8 @@ def demo(
         "frame": str(
             write_frame_with_boxes(
                 toml.parent / frame,
-                truth[truth["image_id"] == busiest],
-                out_dir / "frame_with_truth.png",
+                detections[detections["image_id"] == busiest],
+                out_dir / "frame_with_detections.png",
             )
         ),
     }
@@ -1237,6 +1271,7 @@ def demo(
         survey_toml=str(toml),
         figures=figures,
         truth_boxes=len(truth),
+        validation=record.get("validation"),
         localised=status,
         summary=record["summary"],
         report=str(out_dir / "run" / "report.html"),
@@ -1246,7 +1281,7 @@ def demo(
         "",
         *_survey_lines(result),
         "",
-        f"reefcensus run {toml} -o {out_dir / 'run'}  (detections: the true boxes)",
+        f"reefcensus run {toml} -o {out_dir / 'run'}  (detector: {checkpoint})",
         *(
             f"  {label}: {s['abundance']} individuals by {s['method']}"
             + (
@@ -1255,6 +1290,15 @@ def demo(
                 else ""
             )
             for label, s in record["summary"].items()
+        ),
+        *(
+            [
+                f"  detector vs truth: mAP@0.5 {v['map50']:.3f} "
+                f"({', '.join(f'{k} {a:.3f}' for k, a in v['per_class'].items())}), "
+                f"recall {v['recall']:.3f}"
+            ]
+            if (v := record.get("validation"))
+            else []
         ),
         f"report: {result['report']}",
         *(f"figure: {p}" for p in figures.values()),
@@ -1265,6 +1309,10 @@ def demo(
 from reefcensus.cli_detect import detect_app  # noqa: E402
 
 app.add_typer(detect_app, name="detect")
+
+from reefcensus.cli_segment import segment_app  # noqa: E402
+
+app.add_typer(segment_app, name="segment")
 
 
 def main() -> None:

@@ -229,3 +229,55 @@ def density_validation(
     )
     stats = compare_counts(table["automated_per_m2"], table["manual_per_m2"])
     return {"quadrats": table, **stats}
+
+
+def simulated_truth(survey_dir, mosaic_stem: str = "mosaic") -> pd.DataFrame | None:
+    """True boxes of a simulated survey: raw-image boxes (``truth/boxes_coco.json``) and
+    mosaic urchins (``truth/mosaic_points.csv``, true sizes); None for a real survey."""
+    from pathlib import Path
+
+    from reefcensus.survey.annotations import detections_frame, read_coco
+
+    truth = Path(survey_dir) / "truth"
+    if not (truth / "boxes_coco.json").exists():
+        return None
+    parts = [read_coco(truth / "boxes_coco.json").table.assign(source="image")]
+    points = truth / "mosaic_points.csv"
+    if points.exists():
+        p = pd.read_csv(points)
+        half = p["size_px"].to_numpy() / 2
+        u, v = p["u"].to_numpy(), p["v"].to_numpy()
+        m = pd.DataFrame(
+            {
+                "image_id": mosaic_stem,
+                "label": p["label"],
+                "xmin": u - half,
+                "ymin": v - half,
+                "xmax": u + half,
+                "ymax": v + half,
+                "source": "mosaic",
+            }
+        )
+        parts.append(detections_frame(m))
+    return pd.concat(parts, ignore_index=True)
+
+
+def validate_detections(
+    detections: pd.DataFrame, truth: pd.DataFrame, *, labels_by_source: dict[str, list[str]]
+) -> dict:
+    """mAP@0.5 with PR curves and the ROC of truth-verified detections, counting for each
+    source (mosaic, image) only the labels detected there."""
+    keep_t = np.zeros(len(truth), bool)
+    keep_d = np.zeros(len(detections), bool)
+    for source, labels in labels_by_source.items():
+        keep_t |= ((truth["source"] == source) & truth["label"].isin(labels)).to_numpy()
+        keep_d |= ((detections["source"] == source) & detections["label"].isin(labels)).to_numpy()
+    t, d = truth[keep_t], detections[keep_d]
+    result = mean_average_precision(d, t)
+    matched, found = match_detections(d, t)
+    result["recall"] = float(found["detected"].mean()) if len(found) else float("nan")
+    try:
+        result["roc"] = roc_from_verified(matched["score"].to_numpy(), matched["verified"])
+    except ValueError:
+        result["roc"] = None
+    return result

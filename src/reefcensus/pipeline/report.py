@@ -61,6 +61,7 @@ def write_report(out: Path, survey, record: dict) -> Path:
     figs["Localised detections and individuals"] = _individuals_figure(
         survey, individuals, localised, out / "fig_individuals.png"
     )
+    validation = _detector_figures(out, survey, record, figs)
     hyp = pd.read_csv(out / "hypotheses.csv")
     if len(hyp):
         figs["Hypothesis score against abundance (thesis Fig. 5.15)"] = plot_hypotheses(
@@ -123,6 +124,19 @@ def write_report(out: Path, survey, record: dict) -> Path:
         if "auc_mean" in sdm
         else ""
     )
+    val_line = ""
+    if validation:
+        per = ", ".join(f"{k} {v:.3f}" for k, v in validation["per_class"].items())
+        val_line = (
+            f"<h2>Detector against the truth</h2><p>mAP@0.5 {validation['map']:.3f} ({per}); "
+            f"recall {validation['recall']:.3f} of {validation['n_truth']} true boxes"
+        )
+        if validation.get("roc"):
+            r = validation["roc"]
+            val_line += (
+                f"; ROC AUC {r['auc']:.3f}, threshold nearest (0, 1) {r['best_threshold']:.2f}"
+            )
+        val_line += "</p>"
     figures = "".join(
         f"<figure><img src='{p.name}' alt='{html.escape(t)}'>"
         f"<figcaption>{html.escape(t)}</figcaption></figure>"
@@ -138,13 +152,55 @@ figure{{display:inline-block;margin:0.5em;max-width:480px}}img{{max-width:100%}}
 <th>95 % interval</th><th>truth (simulated surveys)</th></tr>{"".join(abundance)}</table>
 <h2>Densities per quadrat (individuals m<sup>-2</sup>)</h2><table><tr><th>label</th>
 <th>mean</th><th>SE</th><th>quadrats</th></tr>{dens}</table>{sdm_line}
-<h2>Figures</h2>{figures}
+{val_line}<h2>Figures</h2>{figures}
 <h2>Stages</h2><table><tr><th>stage</th><th>rows in</th><th>rows out</th><th>rejected</th>
 <th>seconds</th><th>resumed</th></tr>{"".join(rows)}</table>
 <p>Configuration, versions and seeds: <a href="run.json">run.json</a>.</p></body></html>"""
     path = out / "report.html"
     path.write_text(page, encoding="utf-8")
     return path
+
+
+def _detector_figures(out: Path, survey, record: dict, figs: dict) -> dict | None:
+    """Detections over the mosaic; with a simulated survey's truth, the PR and ROC curves.
+    Only when the detector ran in this pipeline."""
+    from reefcensus.detect.evaluate import simulated_truth, validate_detections
+    from reefcensus.report.figures import plot_detection_map, plot_precision_recall, plot_roc
+
+    stage = record["stages"].get("detections", {})
+    if "checkpoint" not in stage:
+        return None
+    det = pd.read_parquet(out / "detections.parquet")
+    loc = pd.read_parquet(out / "localised.parquet")
+    if survey.mosaic_path is not None:
+        m = loc[(loc["source"] == "mosaic") & (loc["status"] == "hit")]
+        figs["Detections in the mosaic tiles"] = plot_detection_map(
+            survey.mosaic_path, m, out / "fig_detections.png", max_pixels=800
+        )
+    truth = simulated_truth(Path(record["survey"]).parent, Path(survey.mosaic_path or "m").stem)
+    if truth is None:
+        return None
+    dc = record["config"]["detections"]
+    result = validate_detections(
+        det, truth, labels_by_source={"mosaic": dc["mosaic_labels"], "image": dc["image_labels"]}
+    )
+    roc = result.get("roc") or {}
+    record["validation"] = {
+        "map50": result["map"],
+        "per_class": result["per_class"],
+        "recall": result["recall"],
+        "n_truth": result["n_truth"],
+        **{k: roc[k] for k in ("auc", "best_threshold", "best_fpr", "best_tpr") if k in roc},
+    }
+    if result["pr"]:
+        figs["Detector precision-recall at IoU 0.5 (truth)"] = plot_precision_recall(
+            result, out / "fig_pr.png"
+        )
+    if result.get("roc"):
+        figs["ROC of the detections verified against the truth"] = plot_roc(
+            result["roc"], out / "fig_roc.png"
+        )
+    return result
 
 
 def _truth_counts(survey_dir: Path) -> dict[str, int]:

@@ -39,8 +39,26 @@ class _Section(BaseModel):
 
 
 class DetectionsSection(_Section):
-    path: Path | None = None  # relative to the pipeline config (or the survey) folder
+    #: a detections/annotations file (relative to the pipeline config or survey folder) ...
+    path: Path | None = None
     format: str = "auto"
+    #: ... or a detector checkpoint (file or bundled name) run on the survey
+    checkpoint: str | None = None
+    #: stationary targets, detected in the mosaic tiles
+    mosaic_labels: list[str] = Field(default_factory=lambda: ["urchin"])
+    #: mobile targets, detected in the raw images
+    image_labels: list[str] = Field(default_factory=lambda: ["lobster"])
+    score_threshold: float = Field(default=0.5, ge=0, le=1)
+    tile_size: int | None = Field(default=None, ge=32)
+    overlap_px: int | None = Field(default=None, ge=0)
+    batch_size: int = Field(default=4, ge=1)
+    #: images per unit of work (a resumed run skips finished units)
+    chunk_images: int = Field(default=32, ge=1)
+    device: str | None = None
+    #: temporal-consistency filter of raw-image detections: confirmations needed (0: off)
+    confirm_k: int = Field(default=0, ge=0)
+    confirm_window: int = Field(default=2, ge=1)
+    confirm_distance_m: float = Field(default=0.5, gt=0)
 
 
 class LocaliseSection(_Section):
@@ -188,11 +206,98 @@ def run_pipeline(
         return info
 
     # 1. detections
+    def detector_stage() -> dict:
+        """Run the detector: mosaic tiles for mosaic_labels, raw images (in resumable units
+        of whole images) for image_labels; other labels go to the rejected table."""
+        from reefcensus.detect.predict import Detector, predict_images, predict_mosaic
+
+        dc = config.detections
+        detector = Detector.load(dc.checkpoint, device=dc.device)  # type: ignore[arg-type]
+        unknown = sorted(set(dc.mosaic_labels + dc.image_labels) - set(detector.labels))
+        if unknown:
+            raise InputError(
+                detector.meta.get("path"),
+                f"the detector has no labels {unknown}",
+                field="detections.mosaic_labels/image_labels",
+                expected=f"labels among {list(detector.labels)}",
+            )
+        parts_dir = out / ".state" / "detect"
+        parts_dir.mkdir(parents=True, exist_ok=True)
+        found, info = [], {}
+        if dc.mosaic_labels and survey.mosaic_path is not None:
+            mpath = parts_dir / "mosaic.parquet"
+            if not mpath.exists():
+                m, info["mosaic"] = predict_mosaic(
+                    detector,
+                    survey.mosaic_path,
+                    tile_size=dc.tile_size,
+                    overlap_px=dc.overlap_px,
+                    batch_size=dc.batch_size,
+                    score_threshold=dc.score_threshold,
+                    show_progress=show_progress,
+                )
+                _write_parquet(m.drop(columns=["x", "y"]), mpath)
+            found.append(("mosaic", pd.read_parquet(mpath), dc.mosaic_labels))
+        if dc.image_labels and len(survey.images):
+            base = survey.image_directory or Path(survey_toml).parent
+            images = survey.images[["image_id", "path", "timestamp"]]
+            n = dc.chunk_images
+            units = [images.iloc[i : i + n] for i in range(0, len(images), n)]
+            todo = [
+                k for k in range(len(units)) if not (parts_dir / f"img-{k:05d}.parquet").exists()
+            ]
+            for k in progress(todo, description="detecting in images", enabled=show_progress):
+                d = predict_images(
+                    detector,
+                    units[k],
+                    base=base,
+                    batch_size=dc.batch_size,
+                    score_threshold=dc.score_threshold,
+                    show_progress=False,
+                )
+                _write_parquet(d, parts_dir / f"img-{k:05d}.parquet")
+            parts = [pd.read_parquet(parts_dir / f"img-{k:05d}.parquet") for k in range(len(units))]
+            found.append(("image", pd.concat(parts, ignore_index=True), dc.image_labels))
+        kept, rejected = [], []
+        for source, d, labels in found:
+            ok = d["label"].isin(labels)
+            kept.append(d[ok])
+            rejected.append(
+                d[~ok].assign(
+                    reason=f"label not detected in the {source} (detections.{source}_labels)"
+                )
+            )
+        det = pd.concat(kept, ignore_index=True) if kept else pd.DataFrame()
+        det["detection_id"] = np.arange(len(det), dtype=np.int64)
+        rej = pd.concat(rejected, ignore_index=True) if rejected else pd.DataFrame()
+        _write_parquet(det, out / "detections.parquet")
+        rej.to_csv(out / "detections_rejected.csv", index=False)
+        return {
+            "rows_in": len(det) + len(rej),
+            "rows_out": len(det),
+            "rejected": len(rej),
+            "checkpoint": detector.meta.get("path"),
+            "by_label": {str(k): int(v) for k, v in det["label"].value_counts().items()},
+            **info,
+        }
+
     def detections_stage() -> dict:
-        if config.detections.path is None:
-            raise ReefcensusError(
-                "pipeline: no [detections] path (the detector stage is not "
-                "available yet): give a detections file"
+        dc = config.detections
+        if dc.path is not None and dc.checkpoint is not None:
+            raise InputError(
+                None,
+                "both a detections path and a detector checkpoint are given",
+                field="detections",
+                expected="one of path (read detections) and checkpoint (run the detector)",
+            )
+        if dc.checkpoint is not None:
+            return detector_stage()
+        if dc.path is None:
+            raise InputError(
+                None,
+                "no detections: give [detections] path (a detections or annotations file) "
+                "or checkpoint (a detector, e.g. 'demo')",
+                field="detections",
             )
         path = config.detections.path
         path = path if path.is_absolute() else base / path
@@ -264,6 +369,28 @@ def run_pipeline(
 
     stage("localise", localise_stage)
     loc = pd.read_parquet(out / "localised.parquet")
+
+    # 2b. temporal consistency of raw-image detections (thesis 5.3.2), when asked for
+    def confirm_stage() -> dict:
+        from reefcensus.detect.predict import temporal_filter
+
+        dc = config.detections
+        is_image = (loc["source"] == "image").to_numpy()
+        kept, rejected = temporal_filter(
+            loc[is_image],
+            k=dc.confirm_k,
+            window_frames=dc.confirm_window,
+            max_distance_m=dc.confirm_distance_m,
+        )
+        both = pd.concat([loc[~is_image], kept.drop(columns="confirmations")], ignore_index=True)
+        both = both.sort_values("detection_id", kind="stable").reset_index(drop=True)
+        _write_parquet(both, out / "confirmed.parquet")
+        rejected.to_csv(out / "confirm_rejected.csv", index=False)
+        return {"rows_in": len(loc), "rows_out": len(both), "rejected": len(rejected)}
+
+    if config.detections.confirm_k > 0:
+        stage("confirm", confirm_stage)
+        loc = pd.read_parquet(out / "confirmed.parquet")
 
     # 3. aggregate, one method per label
     def aggregate_stage() -> dict:

@@ -299,3 +299,60 @@ def plot_precision_recall(result: dict, path: str | PathLike[str]) -> Path:
     ax.set_title(f"precision-recall at IoU 0.5 (mAP {result['map']:.3f})")
     ax.legend(loc="lower left", fontsize=8)
     return _save(fig, path)
+
+
+def plot_iou_vs_cover(scores, path: str | PathLike[str], *, window: int = 10) -> Path:
+    """IoU per test tile against its true cover, with a ``window``-tile moving average and
+    its standard error band, one colour per model (thesis Fig. 6.8)."""
+    from reefcensus.segment.evaluate import LOW_COVER, moving_average
+
+    plt = _pyplot()
+    fig, ax = plt.subplots(figsize=(6, 4.2), dpi=120)
+    for k, (name, g) in enumerate(scores.groupby("model", sort=False)):
+        m = moving_average(g, window)
+        colour = f"C{k}"
+        ax.scatter(m["cover"] * 100, m["iou"], s=8, alpha=0.35, color=colour)
+        ax.plot(m["cover"] * 100, m["iou_mean"], "-", color=colour, label=str(name))
+        ax.fill_between(
+            m["cover"] * 100,
+            m["iou_mean"] - m["iou_se"],
+            m["iou_mean"] + m["iou_se"],
+            color=colour,
+            alpha=0.2,
+            lw=0,
+        )
+    ax.axvline(LOW_COVER * 100, color="grey", ls=":", lw=0.8)
+    ax.set_xlabel("true cover in the tile (%)")
+    ax.set_ylabel("IoU")
+    ax.set_ylim(-0.02, 1.02)
+    ax.set_title(f"IoU against cover ({window}-tile moving mean ± SE)")
+    ax.legend(fontsize=8)
+    return _save(fig, path)
+
+
+def plot_cover_overlay(
+    mosaic_path: str | PathLike[str],
+    mask_path: str | PathLike[str],
+    path: str | PathLike[str],
+    *,
+    max_pixels: int = 1000,
+    title: str = "predicted cover",
+) -> Path:
+    """The mosaic with the predicted mask (class 1) overlaid in magenta."""
+    plt = _pyplot()
+    rgb, extent = read_decimated(mosaic_path, [1, 2, 3], max_pixels=max_pixels)
+    with open_raster(mask_path, require_crs=False) as ds:
+        m = ds.read(1, out_shape=rgb.shape[1:], resampling=Resampling.nearest)
+    fig, ax = plt.subplots(figsize=(7, 6.5), dpi=120)
+    ax.imshow(np.moveaxis(rgb, 0, -1), extent=extent, interpolation="nearest")
+    overlay = np.zeros((*m.shape, 4), np.float32)
+    overlay[m == 1] = (1.0, 0.0, 1.0, 0.45)
+    ax.imshow(overlay, extent=extent, interpolation="nearest")
+    valid = m != 255
+    cover = float((m[valid] == 1).mean()) if valid.any() else float("nan")
+    ax.set_title(f"{title}: {100 * cover:.1f} % of the surveyed area")
+    ax.set_xlabel("Easting (m)")
+    ax.set_ylabel("Northing (m)")
+    ax.ticklabel_format(useOffset=False, style="plain")
+    ax.tick_params(axis="x", labelrotation=30)
+    return _save(fig, path)
