@@ -125,5 +125,84 @@ def test_dask_run_equals_serial(serial_run, world, tmp_path):
 def test_errors_name_the_stage(world, tmp_path):
     from reefcensus.errors import ReefcensusError
 
-    with pytest.raises(ReefcensusError, match=r"stage detections: .*detections file"):
+    with pytest.raises(ReefcensusError, match=r"stage detections: .*give \[detections\] path"):
         run_pipeline(world["outputs"]["survey"], tmp_path, PipelineConfig(), show_progress=False)
+
+
+def detector_config(**detections) -> PipelineConfig:
+    return PipelineConfig.model_validate(
+        {
+            "detections": {
+                "checkpoint": "demo",
+                "score_threshold": 0.3,
+                "chunk_images": 5,
+                "confirm_k": 1,
+                **detections,
+            },
+            "aggregate": {"methods": {"urchin": "stationary", "lobster": "exact"}},
+            "quadrats": {"grid_m": 1.0},
+            "complexity": {"sizes_m": [0.3, 0.6], "step_m": 0.05},
+            "sdm": None,
+            "segment": {"checkpoint": "demo-kelp", "tile_size": 64, "overlap_px": 16},
+        }
+    )
+
+
+@pytest.fixture(scope="module")
+def detector_run(world, tmp_path_factory):
+    pytest.importorskip("torch")
+    out = tmp_path_factory.mktemp("detector-run")
+    record = run_pipeline(world["outputs"]["survey"], out, detector_config(), show_progress=False)
+    return out, record
+
+
+def test_detector_pipeline_accounts_for_every_detection(detector_run):
+    out, record = detector_run
+    st = record["stages"]
+    for name in ("detections", "localise", "confirm", "aggregate"):
+        info = st[name]
+        assert info["rows_in"] == info["rows_out"] + info["rejected"], name
+    det = pd.read_parquet(out / "detections.parquet")
+    rej = pd.read_csv(out / "detections_rejected.csv")
+    assert set(det.loc[det["source"] == "mosaic", "label"]) <= {"urchin"}
+    assert set(det.loc[det["source"] == "image", "label"]) <= {"lobster"}
+    assert len(rej) == 0 or rej["reason"].str.contains("not detected in the").all()
+    assert (det["score"] >= 0.3).all()
+    assert st["confirm"]["rows_in"] == st["localise"]["rows_in"]
+    html = (out / "report.html").read_text()
+    for fig in ("fig_detections.png", "fig_cover.png", "fig_pr.png"):
+        assert fig in html and (out / fig).exists()
+    run = json.loads((out / "run.json").read_text())
+    assert 0 <= run["validation"]["map50"] <= 1
+    assert 0 <= run["validation_segment"]["iou"] <= 1
+    assert run["versions"]["torch"] != "not installed"
+
+
+def test_detector_units_resume(detector_run, world, tmp_path):
+    import shutil
+
+    out, _ = detector_run
+    shutil.copytree(out, tmp_path / "again")
+    (tmp_path / "again" / ".state" / "detections.json").unlink()
+    parts = sorted((tmp_path / "again" / ".state" / "detect").glob("img-*.parquet"))
+    assert len(parts) >= 3
+    parts[-1].unlink()  # an interrupted run: the last unit was not written
+    again = run_pipeline(
+        world["outputs"]["survey"], tmp_path / "again", detector_config(), show_progress=False
+    )
+    assert "resumed" not in again["stages"]["detections"]
+    pd.testing.assert_frame_equal(
+        pd.read_parquet(tmp_path / "again" / "detections.parquet"),
+        pd.read_parquet(out / "detections.parquet"),
+    )
+
+
+def test_detections_path_and_checkpoint_are_exclusive(world, tmp_path):
+    from reefcensus.errors import ReefcensusError
+
+    cfg = detector_config(path="x.json")
+    with pytest.raises(ReefcensusError, match="both a detections path and a detector"):
+        run_pipeline(world["outputs"]["survey"], tmp_path, cfg, show_progress=False)
+    cfg = detector_config(image_labels=["octopus"])
+    with pytest.raises(ReefcensusError, match="no labels \\['octopus'\\]"):
+        run_pipeline(world["outputs"]["survey"], tmp_path / "b", cfg, show_progress=False)

@@ -1242,6 +1242,7 @@ def demo(
                 },
                 "aggregate": {"methods": {"urchin": "stationary", "lobster": "exact"}},
                 "sdm": {"label": "urchin"},
+                "segment": {"checkpoint": "demo-kelp", "tile_size": 128, "overlap_px": 32},
             }
         )
         record = run_pipeline(toml, out_dir / "run", cfg)

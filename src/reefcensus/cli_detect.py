@@ -329,6 +329,11 @@ def evaluate(
         det = _read_detections(detections)
         if truth is not None:
             tru = _read_detections(truth)
+            other = ~det["label"].isin(set(tru["label"]))
+            if other.any():  # labels the truth does not cover cannot be verified by it
+                result["left_out_labels"] = sorted(set(det.loc[other, "label"].astype(str)))
+                result["left_out_detections"] = int(other.sum())
+                det = det[~other]
             m = mean_average_precision(det, tru, iou=iou)
             result.update(
                 map50=m["map"],

@@ -62,6 +62,9 @@ def train(
     block_tiles: Annotated[int, typer.Option(help="tiles per side of a split block")] = 2,
     epochs: Annotated[int, typer.Option(help="passes over the training tiles")] = 30,
     dem_normalisation: Annotated[str, typer.Option(help="local-min or detrend")] = "local-min",
+    bce_weight: Annotated[
+        float, typer.Option(help="BCE added to the Dice loss (0: Dice only, as the thesis)")
+    ] = 0.0,
     seed: Annotated[int, typer.Option(help="random seed")] = 0,
     device: Annotated[str | None, typer.Option(help="cpu, cuda (default: CUDA if any)")] = None,
     as_json: JsonFlag = False,
@@ -81,6 +84,7 @@ def train(
             features=_features(features),
             epochs=epochs,
             dem_normalisation=dem_normalisation,
+            bce_weight=bce_weight,
             seed=seed,
             device=device,
         )

@@ -62,6 +62,7 @@ def write_report(out: Path, survey, record: dict) -> Path:
         survey, individuals, localised, out / "fig_individuals.png"
     )
     validation = _detector_figures(out, survey, record, figs)
+    seg_line = _segment_figures(out, survey, record, figs)
     hyp = pd.read_csv(out / "hypotheses.csv")
     if len(hyp):
         figs["Hypothesis score against abundance (thesis Fig. 5.15)"] = plot_hypotheses(
@@ -152,7 +153,7 @@ figure{{display:inline-block;margin:0.5em;max-width:480px}}img{{max-width:100%}}
 <th>95 % interval</th><th>truth (simulated surveys)</th></tr>{"".join(abundance)}</table>
 <h2>Densities per quadrat (individuals m<sup>-2</sup>)</h2><table><tr><th>label</th>
 <th>mean</th><th>SE</th><th>quadrats</th></tr>{dens}</table>{sdm_line}
-{val_line}<h2>Figures</h2>{figures}
+{val_line}{seg_line}<h2>Figures</h2>{figures}
 <h2>Stages</h2><table><tr><th>stage</th><th>rows in</th><th>rows out</th><th>rejected</th>
 <th>seconds</th><th>resumed</th></tr>{"".join(rows)}</table>
 <p>Configuration, versions and seeds: <a href="run.json">run.json</a>.</p></body></html>"""
@@ -201,6 +202,34 @@ def _detector_figures(out: Path, survey, record: dict, figs: dict) -> dict | Non
             result["roc"], out / "fig_roc.png"
         )
     return result
+
+
+def _segment_figures(out: Path, survey, record: dict, figs: dict) -> str:
+    """The predicted cover over the mosaic and, with a simulated survey's kelp truth, the
+    IoU of the whole prediction; returns the report's paragraph."""
+    from reefcensus.report.figures import plot_cover_overlay
+
+    if not (out / "cover_mask.tif").exists() or survey.mosaic_path is None:
+        return ""
+    figs["Segmentation: predicted cover over the mosaic"] = plot_cover_overlay(
+        survey.mosaic_path, out / "cover_mask.tif", out / "fig_cover.png", max_pixels=800
+    )
+    cover = record["stages"].get("segment", {}).get("cover", float("nan"))
+    line = f"<h2>Habitat</h2><p>Predicted cover {100 * cover:.1f} % of the surveyed area"
+    truth = Path(record["survey"]).parent / "truth" / "kelp_mask.tif"
+    if truth.exists():
+        import rasterio
+
+        from reefcensus.segment.train import iou
+
+        with rasterio.open(out / "cover_mask.tif") as p, rasterio.open(truth) as t:
+            pred, true = p.read(1), t.read(1)
+        ok = pred != 255
+        value = iou(pred == 1, true, ok)
+        true_cover = float((true[ok] == 1).mean()) if ok.any() else float("nan")
+        record["validation_segment"] = {"iou": value, "true_cover": true_cover, "cover": cover}
+        line += f"; true kelp cover {100 * true_cover:.1f} %, IoU {value:.3f}"
+    return line + ".</p>"
 
 
 def _truth_counts(survey_dir: Path) -> dict[str, int]:

@@ -92,6 +92,15 @@ class SDMSection(_Section):
     max_distance_m: float = 3.0
 
 
+class SegmentSection(_Section):
+    #: segmentation checkpoint (file or bundled name, e.g. 'demo-kelp'); none: no stage
+    checkpoint: str | None = None
+    tile_size: int = Field(default=256, ge=32)
+    overlap_px: int = Field(default=64, ge=0)
+    batch_size: int = Field(default=4, ge=1)
+    device: str | None = None
+
+
 class PipelineConfig(_Section):
     seed: int = 0
     detections: DetectionsSection = Field(default_factory=DetectionsSection)
@@ -100,6 +109,7 @@ class PipelineConfig(_Section):
     quadrats: QuadratsSection = Field(default_factory=QuadratsSection)
     complexity: ComplexitySection = Field(default_factory=ComplexitySection)
     sdm: SDMSection | None = Field(default_factory=SDMSection)
+    segment: SegmentSection = Field(default_factory=SegmentSection)
 
 
 def load_pipeline_config(path: str | Path | None) -> tuple[PipelineConfig, Path | None]:
@@ -134,6 +144,9 @@ def _versions() -> dict[str, str]:
         "python-igraph",
         "elapid",
         "dask",
+        "torch",
+        "torchvision",
+        "pycocotools",
     ):
         try:
             out[pkg] = version(pkg)
@@ -191,16 +204,16 @@ def run_pipeline(
         prior = state.done(name)
         if prior is not None:
             record["stages"][name] = {**prior, "resumed": True}
-            say(f"[{name}] already done (resumed)", enabled=show_progress)
+            say(f"\\[{name}] already done (resumed)", enabled=show_progress)
             return prior
-        say(f"[{name}] ...", enabled=show_progress)
+        say(f"\\[{name}] ...", enabled=show_progress)
         t0 = time.perf_counter()
         try:
             info = fn()
         except ReefcensusError as exc:
             raise ReefcensusError(f"stage {name}: {exc}") from exc
         info["seconds"] = time.perf_counter() - t0
-        say(f"[{name}] done in {info['seconds']:.1f} s", enabled=show_progress)
+        say(f"\\[{name}] done in {info['seconds']:.1f} s", enabled=show_progress)
         state.finish(name, info)
         record["stages"][name] = info
         return info
@@ -552,7 +565,38 @@ def run_pipeline(
 
     stage("sdm", sdm_stage)
 
-    # 7. report
+    # 7. segmentation of habitat-forming organisms (kelp, coral) from mosaic + DEM
+    def segment_stage() -> dict:
+        from reefcensus.segment.predict import cover_in_quadrats, segment_mosaic
+
+        sc = config.segment
+        if sc.checkpoint is None:
+            return {"skipped": "no [segment] checkpoint"}
+        if survey.mosaic_path is None or survey.dem_path is None:
+            return {"skipped": "segmentation needs a mosaic and a DEM"}
+        info = segment_mosaic(
+            sc.checkpoint,
+            survey.mosaic_path,
+            survey.dem_path,
+            out,
+            tile_size=sc.tile_size,
+            overlap_px=sc.overlap_px,
+            batch_size=sc.batch_size,
+            device=sc.device,
+            show_progress=show_progress,
+        )
+        if (out / "quadrats.gpkg").exists():
+            import geopandas as gpd
+
+            q = gpd.read_file(out / "quadrats.gpkg", layer="quadrats")
+            cover_in_quadrats(out / "cover_mask.tif", q).to_csv(
+                out / "cover_quadrats.csv", index=False
+            )
+        return {k: info[k] for k in ("tiles", "tiles_nodata", "cover")}
+
+    stage("segment", segment_stage)
+
+    # 8. report
     def report_stage() -> dict:
         from reefcensus.pipeline.report import write_report
 

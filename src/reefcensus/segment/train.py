@@ -22,6 +22,28 @@ from reefcensus.torch_utils import choose_device, require_torch, seed_everything
 CHECKPOINT_FORMAT = "reefcensus-segmenter"
 
 
+def bundled_segmenters() -> dict[str, Path]:
+    """Segmentation checkpoints that ship with the package, by name."""
+    from importlib import resources
+
+    root = Path(str(resources.files("reefcensus.segment") / "checkpoints"))
+    return {p.stem: p for p in sorted(root.glob("*.pt"))} if root.is_dir() else {}
+
+
+def resolve_segmenter(name_or_path: str | PathLike[str]) -> Path:
+    p = Path(name_or_path)
+    if p.is_file():
+        return p
+    bundled = bundled_segmenters()
+    if str(name_or_path) in bundled:
+        return bundled[str(name_or_path)]
+    raise InputError(
+        p,
+        "no such segmentation checkpoint file or bundled name",
+        expected=f"a .pt file or one of {sorted(bundled)}",
+    )
+
+
 @dataclass(frozen=True, kw_only=True)
 class SegmentConfig:
     model: str = "unet"
@@ -116,6 +138,7 @@ class Segmenter:
     @classmethod
     def load(cls, path: str | PathLike[str], *, device=None) -> Segmenter:
         torch, _ = require_torch("Segmentation")
+        path = resolve_segmenter(path)
         try:
             payload = torch.load(path, map_location="cpu", weights_only=True)
         except Exception as e:
