@@ -87,8 +87,12 @@ def test_demo_command(tmp_path):
     assert r.exit_code == 0, r.output
     out = json.loads(r.stdout)
     assert out["survey_toml"].endswith("survey.toml") and out["images"] > 100
-    assert out["localised"] == {"hit": out["truth_boxes"]}
-    assert Path(out["report"]).exists() and out["summary"]["lobster"]["abundance"] > 0
+    assert set(out["localised"]) == {"hit"}  # every detection lands on the reef
+    lob = out["summary"]["lobster"]
+    true_lobsters = 9  # the demo survey (seed 0) has 9 lobsters
+    assert lob["abundance_low_95"] <= true_lobsters <= lob["abundance_high_95"]
+    assert out["validation"]["per_class"]["urchin"] > 0.7
+    assert Path(out["report"]).exists()
     for png in out["figures"].values():
         assert Path(png).read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
 

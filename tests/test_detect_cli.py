@@ -9,10 +9,10 @@ import pytest
 
 pytest.importorskip("torch")
 
-from typer.testing import CliRunner  # noqa: E402
+from typer.testing import CliRunner
 
-from reefcensus.cli import app  # noqa: E402
-from reefcensus.detect.model import bundled_checkpoints, load_checkpoint  # noqa: E402
+from reefcensus.cli import app
+from reefcensus.detect.model import bundled_checkpoints, load_checkpoint
 
 runner = CliRunner()
 

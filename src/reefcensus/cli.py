@@ -1138,7 +1138,7 @@ def simulate_detections(
 def simulate_shift(
     mosaic: Annotated[Path, typer.Argument(help="mosaic GeoTIFF of a simulated survey")],
     output: Annotated[Path, typer.Option("-o", "--output", help="shifted GeoTIFF")],
-    blur: Annotated[float, typer.Option(help="Gaussian blur sigma (px)")] = 1.2,
+    blur: Annotated[float, typer.Option(help="Gaussian blur sigma (px)")] = 1.5,
     as_json: JsonFlag = False,
 ) -> None:
     """A darker, bluer, blurred copy of a mosaic: another "site" for fine-tuning tests."""
@@ -1253,8 +1253,8 @@ def demo(
     import pandas as pd
 
     detections = pd.read_parquet(out_dir / "run" / "detections.parquet")
-    lobsters = truth[truth["label"] == "lobster"]
-    busiest = (lobsters if len(lobsters) else truth)["image_id"].value_counts().index[0]
+    in_images = detections[detections["source"] == "image"]
+    busiest = (in_images if len(in_images) else truth)["image_id"].value_counts().index[0]
     frame = survey.images.set_index("image_id").loc[busiest, "path"]
     figures = {
         "overview": str(out_dir / "run" / "fig_overview.png"),

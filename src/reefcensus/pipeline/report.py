@@ -175,8 +175,14 @@ def _detector_figures(out: Path, survey, record: dict, figs: dict) -> dict | Non
     loc = pd.read_parquet(out / "localised.parquet")
     if survey.mosaic_path is not None:
         m = loc[(loc["source"] == "mosaic") & (loc["status"] == "hit")]
+        tracks = Path(record["survey"]).parent / "truth" / "tracks.csv"
+        true_xy = None
+        if tracks.exists():  # simulated: the stationary targets' true positions
+            t = pd.read_csv(tracks)
+            labels = record["config"]["detections"]["mosaic_labels"]
+            true_xy = t[t["label"].isin(labels) & t["timestamp"].isna()]
         figs["Detections in the mosaic tiles"] = plot_detection_map(
-            survey.mosaic_path, m, out / "fig_detections.png", max_pixels=800
+            survey.mosaic_path, m, out / "fig_detections.png", max_pixels=800, truth=true_xy
         )
     truth = simulated_truth(Path(record["survey"]).parent, Path(survey.mosaic_path or "m").stem)
     if truth is None:

@@ -313,6 +313,7 @@ def run_pipeline(
                 field="detections",
             )
         path = config.detections.path
+        assert path is not None
         path = path if path.is_absolute() else base / path
         res = read_annotations(path, config.detections.format)
         det = res.table.copy()

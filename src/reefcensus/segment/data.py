@@ -41,6 +41,13 @@ class Tile:
     meta: dict = field(default_factory=dict)
 
     @property
+    def truth(self) -> np.ndarray:
+        """The mask; an error if the tile has none."""
+        if self.mask is None:
+            raise ValueError(f"tile {self.key} has no mask")
+        return self.mask
+
+    @property
     def key(self) -> str:
         return f"c{self.col}_r{self.row}"
 

@@ -22,14 +22,14 @@ def tile_scores(seg: Segmenter, tiles: list[Tile]) -> pd.DataFrame:
     probs = seg.predict_tiles(tiles)
     rows = []
     for t, p in zip(tiles, probs, strict=True):
-        ok = t.mask != 255
+        ok = t.truth != 255
         pred = p > 0.5
         rows.append(
             {
                 "tile": t.key,
                 "cover": t.cover(),
                 "predicted_cover": float(pred[ok].mean()) if ok.any() else float("nan"),
-                "iou": iou(pred, t.mask, ok),
+                "iou": iou(pred, t.truth, ok),
             }
         )
     return pd.DataFrame(rows)
@@ -102,7 +102,7 @@ def compare_models(
                 "best_val_iou": max(
                     (h.get("val_iou", np.nan) for h in seg.history), default=np.nan
                 ),
-                "parameters": int(sum(p.numel() for p in seg.model.parameters())),  # type: ignore[attr-defined]
+                "parameters": int(sum(p.numel() for p in seg.model.parameters())),
                 "train_seconds": seg.history[-1]["seconds"] if seg.history else 0.0,
             }
         )

@@ -15,12 +15,15 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 
-from reefcensus.torch_utils import require_torch
+from reefcensus.errors import MissingDependencyError
+
+try:
+    import torch
+    from torch import nn
+except ImportError:  # pragma: no cover - the ml extra is missing
+    raise MissingDependencyError("torch", "ml", "Segmentation") from None
 
 THESIS_FEATURES = (32, 64, 128, 256, 512)
-
-torch, _ = require_torch("Segmentation")
-nn = torch.nn
 
 
 class ConvBlock(nn.Module):
@@ -56,7 +59,7 @@ class Encoder(nn.Module):
         self.pool = nn.MaxPool2d(2)
 
     def forward(self, x, side: Sequence | None = None) -> list:
-        skips = []
+        skips: list = []
         for i, block in enumerate(self.blocks):
             if i:
                 prev = skips[-1] if side is None else torch.cat([skips[-1], side[i - 1]], 1)

@@ -10,6 +10,7 @@ import time
 from dataclasses import asdict, dataclass
 from os import PathLike
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -97,23 +98,23 @@ def iou(pred: np.ndarray, truth: np.ndarray, valid: np.ndarray) -> float:
 
 @dataclass(kw_only=True, eq=False)
 class Segmenter:
-    model: object
+    model: Any
     config: SegmentConfig
     history: list[dict]
 
     @property
     def device(self):
-        return next(self.model.parameters()).device  # type: ignore[attr-defined]
+        return next(self.model.parameters()).device
 
     def predict_tiles(self, tiles: list[Tile], batch_size: int = 4) -> np.ndarray:
         """(N, H, W) probabilities of class 1."""
         torch, _ = require_torch("Segmentation")
-        self.model.eval()  # type: ignore[attr-defined]
+        self.model.eval()
         out = []
         with torch.inference_mode():
             for i in range(0, len(tiles), batch_size):
                 x = tile_inputs(tiles[i : i + batch_size], self.config.model).to(self.device)
-                out.append(torch.sigmoid(self.model(x)[:, 0]).cpu().numpy())  # type: ignore[operator]
+                out.append(torch.sigmoid(self.model(x)[:, 0]).cpu().numpy())
         return np.concatenate(out) if out else np.zeros((0, 1, 1))
 
     def save(self, path: str | PathLike[str]) -> Path:
@@ -122,7 +123,7 @@ class Segmenter:
 
         cfg = asdict(self.config)
         cfg["features"] = list(cfg["features"])
-        state = {k: v.detach().cpu() for k, v in self.model.state_dict().items()}  # type: ignore[attr-defined]
+        state = {k: v.detach().cpu() for k, v in self.model.state_dict().items()}
         with atomic_path(path) as tmp:
             torch.save(
                 {
@@ -180,8 +181,8 @@ def train_segmenter(
     opt = torch.optim.AdamW(model.parameters(), lr=cfg.lr, weight_decay=cfg.weight_decay)
     rng = np.random.default_rng(cfg.seed)
     x_all = tile_inputs(train, cfg.model).numpy()
-    y_all = np.stack([(t.mask == 1).astype(np.float32) for t in train])
-    v_all = np.stack([(t.mask != 255).astype(np.float32) for t in train])
+    y_all = np.stack([(t.truth == 1).astype(np.float32) for t in train])
+    v_all = np.stack([(t.truth != 255).astype(np.float32) for t in train])
     seg = Segmenter(model=model, config=cfg, history=[])
     best, best_state = -1.0, None
     steps = cfg.epochs * int(np.ceil(len(train) / cfg.batch_size))
@@ -226,7 +227,7 @@ def train_segmenter(
                 record["val_iou"] = float(
                     np.mean(
                         [
-                            iou(p > 0.5, t.mask, t.mask != 255)
+                            iou(p > 0.5, t.truth, t.truth != 255)
                             for p, t in zip(probs, val, strict=True)
                         ]
                     )

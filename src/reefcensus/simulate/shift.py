@@ -14,7 +14,7 @@ import numpy as np
 from scipy.ndimage import gaussian_filter
 
 #: per-band gain (R, G, B): red is absorbed first in deeper or murkier water
-DARK_BLUE = (0.45, 0.7, 1.05)
+DARK_BLUE = (0.3, 0.55, 0.95)
 
 
 def shift_domain(
@@ -22,8 +22,8 @@ def shift_domain(
     dst: str | PathLike[str],
     *,
     gain: tuple[float, float, float] = DARK_BLUE,
-    blur_sigma_px: float = 1.2,
-    haze: float = 0.15,
+    blur_sigma_px: float = 1.5,
+    haze: float = 0.3,
 ) -> Path:
     """Write ``dst``: ``src`` with per-band ``gain``, a blue-green ``haze`` (share of the
     water colour mixed in) and a Gaussian blur; nodata stays nodata."""
