@@ -799,7 +799,9 @@ def stats(
                 output.mkdir(parents=True, exist_ok=True)
                 summary.to_csv(output / "summary.csv", index=False)
                 aov.to_csv(output / "anova.csv")
-                result["plot"] = str(_plot_trend(summary, site, year, output / "trend.png"))
+                from reefcensus.report.figures import plot_trend
+
+                result["plot"] = str(plot_trend(summary, site, year, output / "trend.png"))
         if not result:
             raise ReefcensusError(
                 "nothing to do: give --site and --year, or --automated and --manual"
@@ -807,27 +809,6 @@ def stats(
     except (ReefcensusError, ValueError, KeyError) as exc:
         _fail(exc if isinstance(exc, ReefcensusError) else ReefcensusError(f"{table}: {exc}"))
     _emit(result, as_json, lines)
-
-
-def _plot_trend(summary, site: str, year: str, path: Path) -> Path:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(figsize=(6, 4), dpi=110)
-    for name, g in summary.groupby(site):
-        g = g.sort_values(year)
-        ax.errorbar(
-            g[year].astype(str), g["mean"], yerr=g["se"], capsize=3, marker="o", label=str(name)
-        )
-    ax.set_xlabel(year)
-    ax.set_ylabel("mean (+/- 1 SE)")
-    ax.legend(title=site)
-    fig.tight_layout()
-    fig.savefig(path)
-    plt.close(fig)
-    return path
 
 
 @app.command("presence-vs-random")
@@ -861,28 +842,10 @@ def presence_random(
     if output is not None:
         output.mkdir(parents=True, exist_ok=True)
         table.to_csv(output / "presence_vs_random.csv", index=False)
-        result["plot"] = str(_plot_presence_random(table, output / "presence_vs_random.png"))
+        from reefcensus.report.figures import plot_presence_random
+
+        result["plot"] = str(plot_presence_random(table, output / "presence_vs_random.png"))
     _emit(result, as_json, [table.to_string(index=False)])
-
-
-def _plot_presence_random(table, path: Path) -> Path:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    pres, rand = table.attrs["values"]
-    cols = list(pres.columns)
-    fig, axes = plt.subplots(1, len(cols), figsize=(3.2 * len(cols), 3), dpi=110, squeeze=False)
-    for ax, c in zip(axes[0], cols, strict=True):
-        ax.hist(rand[c].dropna(), bins=20, alpha=0.6, density=True, label="random")
-        ax.hist(pres[c].dropna(), bins=20, alpha=0.6, density=True, label="presence")
-        ax.set_title(c, fontsize=8)
-    axes[0][0].legend()
-    fig.tight_layout()
-    fig.savefig(path)
-    plt.close(fig)
-    return path
 
 
 @app.command("run")
@@ -959,38 +922,13 @@ def experiment_robustness(
     paths = write_experiment(
         "robustness", output, {"runs": per_run, "summary": summary}, {"runs": runs, "seed": seed}
     )
-    paths["plot"] = str(_plot_robustness(summary, output / "robustness.png"))
+    from reefcensus.report.figures import plot_robustness
+
+    paths["plot"] = str(plot_robustness(summary, output / "robustness.png"))
     result = {"outputs": paths, "summary": summary.to_dict("records")}
     _emit(
         result, as_json, [summary.to_string(index=False), *(f"wrote {p}" for p in paths.values())]
     )
-
-
-def _plot_robustness(summary, path: Path) -> Path:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    fig, axes = plt.subplots(1, 2, figsize=(9, 3.8), dpi=110)
-    for ax, col, title in (
-        (axes[0], "mean_wrong_above_truth", "wrong hypotheses above truth"),
-        (axes[1], "top10pct_right_abundance", "top 10 % with the right abundance"),
-    ):
-        grid = summary.pivot(index="sigma2_factor", columns="density_factor", values=col)
-        im = ax.imshow(grid.to_numpy(), origin="lower", cmap="viridis")
-        ax.set_xticks(range(len(grid.columns)), [f"{v:g}x" for v in grid.columns])
-        ax.set_yticks(range(len(grid.index)), [f"{v:g}x" for v in grid.index])
-        ax.set_xlabel("density given / true")
-        ax.set_ylabel("sigma^2 given / true")
-        ax.set_title(title)
-        for (i, j), v in np.ndenumerate(grid.to_numpy()):
-            ax.text(j, i, f"{v:.2f}", ha="center", va="center", color="w", fontsize=8)
-        fig.colorbar(im, ax=ax)
-    fig.tight_layout()
-    fig.savefig(path)
-    plt.close(fig)
-    return path
 
 
 @experiment_app.command("accuracy")

@@ -356,3 +356,71 @@ def plot_cover_overlay(
     ax.ticklabel_format(useOffset=False, style="plain")
     ax.tick_params(axis="x", labelrotation=30)
     return _save(fig, path)
+
+
+def plot_trend(summary, site: str, year: str, path: Path) -> Path:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6, 4), dpi=110)
+    for name, g in summary.groupby(site):
+        g = g.sort_values(year)
+        ax.errorbar(
+            g[year].astype(str), g["mean"], yerr=g["se"], capsize=3, marker="o", label=str(name)
+        )
+    ax.set_xlabel(year)
+    ax.set_ylabel("mean (+/- 1 SE)")
+    ax.legend(title=site)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+    return path
+
+
+def plot_presence_random(table, path: Path) -> Path:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    pres, rand = table.attrs["values"]
+    cols = list(pres.columns)
+    fig, axes = plt.subplots(1, len(cols), figsize=(3.2 * len(cols), 3), dpi=110, squeeze=False)
+    for ax, c in zip(axes[0], cols, strict=True):
+        ax.hist(rand[c].dropna(), bins=20, alpha=0.6, density=True, label="random")
+        ax.hist(pres[c].dropna(), bins=20, alpha=0.6, density=True, label="presence")
+        ax.set_title(c, fontsize=8)
+    axes[0][0].legend()
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+    return path
+
+
+def plot_robustness(summary, path: Path) -> Path:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(9, 3.8), dpi=110)
+    for ax, col, title in (
+        (axes[0], "mean_wrong_above_truth", "wrong hypotheses above truth"),
+        (axes[1], "top10pct_right_abundance", "top 10 % with the right abundance"),
+    ):
+        grid = summary.pivot(index="sigma2_factor", columns="density_factor", values=col)
+        im = ax.imshow(grid.to_numpy(), origin="lower", cmap="viridis")
+        ax.set_xticks(range(len(grid.columns)), [f"{v:g}x" for v in grid.columns])
+        ax.set_yticks(range(len(grid.index)), [f"{v:g}x" for v in grid.index])
+        ax.set_xlabel("density given / true")
+        ax.set_ylabel("sigma^2 given / true")
+        ax.set_title(title)
+        for (i, j), v in np.ndenumerate(grid.to_numpy()):
+            ax.text(j, i, f"{v:.2f}", ha="center", va="center", color="w", fontsize=8)
+        fig.colorbar(im, ax=ax)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+    return path
