@@ -173,3 +173,19 @@ def test_temporal_filter_command(tmp_path):
     s = json.loads(r.stdout)
     assert (s["in"], s["kept"], s["rejected"]) == (5, 4, 1)
     assert "confirmed in fewer" in pd.read_csv(tmp_path / "kept_rejected.csv")["reason"].iloc[0]
+
+
+def test_dask_detection_equals_serial(world):
+    pytest.importorskip("dask.distributed")
+    from reefcensus.detect.predict import predict_images, predict_images_dask
+    from reefcensus.survey import load_survey
+
+    s = load_survey(world["outputs"]["survey"])
+    images = s.images.iloc[:6]
+    base = s.image_directory or s.config_path.parent
+    serial = predict_images("demo", images, base=base, score_threshold=0.1, show_progress=False)
+    parallel = predict_images_dask(
+        "demo", images, base=base, workers=2, chunk_images=2, score_threshold=0.1
+    )
+    assert len(serial) > 0
+    pd.testing.assert_frame_equal(serial, parallel)
