@@ -350,3 +350,31 @@ def test_density_validation_worked_example():
     assert r["quadrats"]["automated_per_m2"].tolist() == [2 / 25, 1 / 25]
     assert r["quadrats"]["manual_per_m2"].tolist() == [1 / 25, 3 / 25]
     assert r["mean_error"] == pytest.approx((1 / 25 - 2 / 25) / 2)
+
+
+def test_nodata_tiles_are_found_from_a_coarse_mask_without_missing_one_pixel(tmp_path):
+    import rasterio
+    from rasterio.transform import from_origin
+
+    from reefcensus.detect.data import tiles_with_data
+
+    img = np.zeros((3, 300, 420), np.uint8)
+    img[:, 200, 350] = 99  # a single valid pixel in a nodata mosaic
+    with rasterio.open(
+        tmp_path / "m.tif",
+        "w",
+        driver="GTiff",
+        width=420,
+        height=300,
+        count=3,
+        dtype="uint8",
+        crs="EPSG:32755",
+        transform=from_origin(0, 0, 1, 1),
+        nodata=0,
+    ) as ds:
+        ds.write(img)
+    grid = tile_grid(420, 300, 128, 32)
+    with rasterio.open(tmp_path / "m.tif") as ds:
+        flags = tiles_with_data(ds, grid, 128)
+    want = [c <= 350 < c + 128 and r <= 200 < r + 128 for c, r in grid]
+    assert flags == want and any(want)

@@ -26,6 +26,7 @@ from reefcensus.detect.data import (
     read_rgb,
     read_tile,
     tile_offsets,
+    tiles_with_data,
     to_tensor,
 )
 from reefcensus.detect.model import DetectorSpec, load_checkpoint
@@ -234,6 +235,7 @@ def predict_mosaic(
     score_threshold: float = 0.3,
     nms_iou: float = 0.5,
     device=None,
+    gdal_cache_mb: int = 256,
     show_progress: bool = True,
 ) -> tuple[pd.DataFrame, dict]:
     """Detections on a photomosaic of any size (source = mosaic), georeferenced.
@@ -259,12 +261,16 @@ def predict_mosaic(
     t0 = time.perf_counter()
     boxes, scores, labels, tiles = [], [], [], []
     summary: dict = {"tiles": 0, "tiles_nodata": 0, "tile_size": tile, "overlap_px": overlap}
-    with rasterio.open(path) as ds:
+    # GDAL's block cache defaults to 5 % of RAM; a bounded one keeps memory to the batch
+    with rasterio.Env(GDAL_CACHEMAX=gdal_cache_mb * 2**20), rasterio.open(path) as ds:
         check_mosaic(ds, path)
         cols = tile_offsets(ds.width, tile, overlap)
         rows = tile_offsets(ds.height, tile, overlap)
         own_c, own_r = _owner_bounds(cols, tile, ds.width), _owner_bounds(rows, tile, ds.height)
         grid = [(c, r) for r in rows for c in cols]
+        has_data = tiles_with_data(ds, grid, tile)
+        summary["tiles_nodata"] = int(len(grid) - sum(has_data))
+        grid = [g for g, ok in zip(grid, has_data, strict=True) if ok]
         transform, crs = ds.transform, ds.crs
         for chunk in progress(
             list(batches(grid, batch_size)),
