@@ -12,6 +12,7 @@ NMS then removes duplicates within a tile.
 from __future__ import annotations
 
 import time
+from concurrent.futures import ThreadPoolExecutor
 from functools import lru_cache
 from os import PathLike
 from pathlib import Path
@@ -272,19 +273,28 @@ def predict_mosaic(
         summary["tiles_nodata"] = int(len(grid) - sum(has_data))
         grid = [g for g, ok in zip(grid, has_data, strict=True) if ok]
         transform, crs = ds.transform, ds.crs
-        for chunk in progress(
-            list(batches(grid, batch_size)),
-            description="detecting in mosaic tiles",
-            enabled=show_progress,
-        ):
-            arrays, where = [], []
+
+        def load(chunk):  # runs in the reader thread, overlapping the forward pass
+            arrays, where, empty = [], [], 0
             for c, r in chunk:
                 rgb, valid = read_tile(ds, c, r, tile)
-                if not valid.any():
-                    summary["tiles_nodata"] += 1
-                    continue
-                arrays.append(rgb)
-                where.append((c, r))
+                if valid.any():
+                    arrays.append(rgb)
+                    where.append((c, r))
+                else:
+                    empty += 1
+            return arrays, where, empty
+
+        chunks = list(batches(grid, batch_size))
+        reader = ThreadPoolExecutor(max_workers=1)
+        pending = reader.submit(load, chunks[0]) if chunks else None
+        for k in progress(
+            range(len(chunks)), description="detecting in mosaic tiles", enabled=show_progress
+        ):
+            assert pending is not None
+            arrays, where, empty = pending.result()
+            pending = reader.submit(load, chunks[k + 1]) if k + 1 < len(chunks) else None
+            summary["tiles_nodata"] += empty
             if not arrays:
                 continue
             summary["tiles"] += len(arrays)
@@ -300,6 +310,7 @@ def predict_mosaic(
                 scores.append(p["scores"][keep])
                 labels.append(p["labels"][keep])
                 tiles += [f"c{c}_r{r}"] * int(keep.sum())
+        reader.shutdown()
     if boxes and sum(len(b) for b in boxes):
         b_all = np.concatenate(boxes)
         s_all, l_all = np.concatenate(scores), np.concatenate(labels)
