@@ -206,3 +206,18 @@ def test_detections_path_and_checkpoint_are_exclusive(world, tmp_path):
     cfg = detector_config(image_labels=["octopus"])
     with pytest.raises(ReefcensusError, match="no labels \\['octopus'\\]"):
         run_pipeline(world["outputs"]["survey"], tmp_path / "b", cfg, show_progress=False)
+
+
+def test_detector_on_dask_equals_serial(detector_run, world, tmp_path):
+    pytest.importorskip("dask.distributed")
+    out, _ = detector_run
+    run_pipeline(
+        world["outputs"]["survey"],
+        tmp_path,
+        detector_config(workers=2, chunk_images=6),
+        show_progress=False,
+    )
+    pd.testing.assert_frame_equal(
+        pd.read_parquet(tmp_path / "detections.parquet"),
+        pd.read_parquet(out / "detections.parquet"),
+    )

@@ -874,9 +874,9 @@ def run_cmd(
         if detections is not None:
             cfg.detections.path = detections.resolve()
         if workers is not None:
-            cfg.localise.workers = workers
+            cfg.localise.workers = cfg.detections.workers = workers
         if scheduler is not None:
-            cfg.localise.scheduler = scheduler
+            cfg.localise.scheduler = cfg.detections.scheduler = scheduler
         record = run_pipeline(survey, output, cfg, config_dir=cfg_dir)
     except ReefcensusError as exc:
         _fail(exc)

@@ -59,6 +59,9 @@ class DetectionsSection(_Section):
     confirm_k: int = Field(default=0, ge=0)
     confirm_window: int = Field(default=2, ge=1)
     confirm_distance_m: float = Field(default=0.5, gt=0)
+    #: raw-image detection on dask: 0 serial, N a local cluster, or a scheduler address
+    workers: int = Field(default=0, ge=0)
+    scheduler: str | None = None
 
 
 class LocaliseSection(_Section):
@@ -259,6 +262,24 @@ def run_pipeline(
             todo = [
                 k for k in range(len(units)) if not (parts_dir / f"img-{k:05d}.parquet").exists()
             ]
+            if todo and (dc.workers or dc.scheduler):
+                from reefcensus.detect.predict import predict_images_dask
+
+                assert dc.checkpoint is not None
+                d = predict_images_dask(
+                    dc.checkpoint,
+                    pd.concat([units[k] for k in todo]),
+                    base=base,
+                    workers=dc.workers or 2,
+                    scheduler=dc.scheduler,
+                    chunk_images=n,
+                    batch_size=dc.batch_size,
+                    score_threshold=dc.score_threshold,
+                )
+                for k in todo:
+                    part = d[d["image_id"].isin(units[k]["image_id"].astype(str))]
+                    _write_parquet(part.reset_index(drop=True), parts_dir / f"img-{k:05d}.parquet")
+                todo = []
             for k in progress(todo, description="detecting in images", enabled=show_progress):
                 d = predict_images(
                     detector,
