@@ -170,7 +170,7 @@ def test_detector_pipeline_accounts_for_every_detection(detector_run):
     assert (det["score"] >= 0.3).all()
     assert st["confirm"]["rows_in"] == st["localise"]["rows_in"]
     html = (out / "report.html").read_text()
-    for fig in ("fig_detections.png", "fig_cover.png", "fig_pr.png"):
+    for fig in ("fig_detections.png", "fig_cover.png", "fig_pr.png", "fig_iou_cover.png"):
         assert fig in html and (out / fig).exists()
     run = json.loads((out / "run.json").read_text())
     assert 0 <= run["validation"]["map50"] <= 1

@@ -235,6 +235,20 @@ def _segment_figures(out: Path, survey, record: dict, figs: dict) -> str:
         true_cover = float((true[ok] == 1).mean()) if ok.any() else float("nan")
         record["validation_segment"] = {"iou": value, "true_cover": true_cover, "cover": cover}
         line += f"; true kelp cover {100 * true_cover:.1f} %, IoU {value:.3f}"
+        from reefcensus.report.figures import plot_iou_vs_cover
+
+        size, rows = 128, []
+        for r0 in range(0, pred.shape[0], size):
+            for c0 in range(0, pred.shape[1], size):
+                p_, t_ = pred[r0 : r0 + size, c0 : c0 + size], true[r0 : r0 + size, c0 : c0 + size]
+                v_ = p_ != 255
+                if v_.any():
+                    rows.append({"cover": float((t_[v_] == 1).mean()), "iou": iou(p_ == 1, t_, v_)})
+        if rows:
+            name = str(record["config"].get("segment", {}).get("checkpoint"))
+            figs["Segmentation IoU against true cover, 128 px tiles (truth)"] = plot_iou_vs_cover(
+                pd.DataFrame(rows).assign(model=name), out / "fig_iou_cover.png"
+            )
     return line + ".</p>"
 
 
