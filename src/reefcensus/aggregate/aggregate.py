@@ -34,6 +34,7 @@ from reefcensus.aggregate.mht import track_group
 from reefcensus.aggregate.motion import RandomWalkModel
 from reefcensus.aggregate.observation import ObservationModel
 from reefcensus.errors import InputError
+from reefcensus.progress import progress
 
 INDIVIDUAL_COLUMNS = [
     "individual_id",
@@ -293,7 +294,12 @@ def _tracker(
         local_index = np.empty(len(sub), dtype=np.int64)
         members, rows = [], []
         false_alarms: list[int] = []
-        for local in np.split(order, bounds):
+        for local in progress(
+            np.split(order, bounds),
+            description=f"aggregating {label} ({method})",
+            total=len(bounds) + 1,
+            enabled=len(bounds) >= 50,  # a bar only where there is time to watch it
+        ):
             g = int(grp[local[0]])
             if len(local) == 1 and fast_singletons:  # a lone detection: one track
                 members.append(idx[local])
