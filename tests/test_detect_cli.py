@@ -188,4 +188,5 @@ def test_dask_detection_equals_serial(world):
         "demo", images, base=base, workers=2, chunk_images=2, score_threshold=0.1
     )
     assert len(serial) > 0
-    pd.testing.assert_frame_equal(serial, parallel)
+    # the same rows; a worker runs torch on one thread, so float32 sums may round apart
+    pd.testing.assert_frame_equal(serial, parallel, check_exact=False, rtol=1e-5, atol=1e-3)

@@ -217,7 +217,11 @@ def test_detector_on_dask_equals_serial(detector_run, world, tmp_path):
         detector_config(workers=2, chunk_images=6),
         show_progress=False,
     )
+    # the same rows; a worker runs torch on one thread, so float32 sums may round apart
     pd.testing.assert_frame_equal(
         pd.read_parquet(tmp_path / "detections.parquet"),
         pd.read_parquet(out / "detections.parquet"),
+        check_exact=False,
+        rtol=1e-5,
+        atol=1e-3,
     )
