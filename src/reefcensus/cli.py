@@ -4,6 +4,7 @@ prints a short summary (or, with ``--json``, one JSON object on stdout)."""
 from __future__ import annotations
 
 import json
+import sys
 from pathlib import Path
 from typing import Annotated, Any
 
@@ -1142,6 +1143,47 @@ def simulate_survey(
             f"survey: {result['outputs']['survey']}",
         ],
     )
+
+
+@app.command()
+def annotate(
+    source: Annotated[Path, typer.Argument(help="a mosaic GeoTIFF or a folder of raw images")],
+    labels: Annotated[str, typer.Option(help="comma-separated labels")] = "urchin,lobster",
+    mode: Annotated[str, typer.Option(help="points, boxes or verify")] = "points",
+    output: Annotated[Path, typer.Option("-o", "--output", help="annotations file (JSON)")] = Path(
+        "annotations.json"
+    ),
+    import_: Annotated[
+        Path | None,
+        typer.Option("--import", help="annotations or detections to load (e.g. to verify)"),
+    ] = None,
+    box_size: Annotated[float, typer.Option(help="box size (px) of a one-click point")] = 24.0,
+    port: Annotated[int, typer.Option(help="port on 127.0.0.1 (0: a free one)")] = 0,
+) -> None:
+    """Annotate in the browser: one-click points, boxes, or verifying detections. Every
+    change is saved at once to OUTPUT; exports COCO JSON and the point CSV."""
+    from reefcensus.annotate.server import Source, make_server
+    from reefcensus.annotate.store import AnnotationStore
+
+    try:
+        src = Source(source)
+        names = [s.strip() for s in labels.split(",") if s.strip()]
+        store = AnnotationStore(output, src.sizes, names, box_size_px=box_size)
+        if import_ is not None:
+            n = store.import_table(_read_detections(import_))
+            err.print(f"imported {n} rows from {import_}", highlight=False)
+        server = make_server(src, store, mode=mode, port=port)
+    except (ReefcensusError, ValueError, OSError) as exc:
+        _fail(exc)
+    host, bound = str(server.server_address[0]), int(server.server_address[1])
+    print(f"reefcensus annotate: open http://{host}:{bound}/  (saving to {output}; Ctrl-C stops)")
+    sys.stdout.flush()
+    try:
+        server.serve_forever()
+    except KeyboardInterrupt:
+        pass
+    finally:
+        server.server_close()
 
 
 @app.command()

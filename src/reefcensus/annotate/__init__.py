@@ -1,0 +1,1 @@
+"""Annotation and review in the browser: one-click points, boxes, verifying detections."""
