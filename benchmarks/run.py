@@ -488,7 +488,48 @@ def bench_mosaic_inference() -> dict:
     }
 
 
+def bench_annotate_tiles() -> dict:
+    """Tile latency of the annotation page on a 30,000 x 30,000 px mosaic (a 1,536-row strip
+    with data): the zoomed-out (top-level) tile against a full-resolution tile, without and
+    with GDAL overviews (cold reads: a new Source each time, so nothing is cached)."""
+    from reefcensus.annotate.server import Source, build_overviews
+
+    def latency(path: str, level: int, col: int, row: int) -> float:
+        src = Source(path)
+        t0 = time.perf_counter()
+        src.tile_png(Path(path).stem, level, col, row)
+        return time.perf_counter() - t0
+
+    with tempfile.TemporaryDirectory() as tmp:
+        big = f"{tmp}/big.tif"
+        _write_mosaic(big, 30_000, 30_000, strip=(14_000, 15_536))
+        top = Source(big).levels("big") - 1
+        full = latency(big, 0, 60, 56)  # a tile inside the strip
+        top_no = latency(big, top, 0, 0)
+        t0 = time.perf_counter()
+        factors = build_overviews(big)
+        t_build = time.perf_counter() - t0
+        full_ov = latency(big, 0, 60, 56)
+        top_ov = latency(big, top, 0, 0)
+        mid_ov = latency(big, top // 2, 3, 3)
+    return {
+        "name": "annotate_tiles",
+        "mosaic_px": [30_000, 30_000],
+        "levels": top + 1,
+        "full_resolution_tile_s": full,
+        "top_level_tile_no_overviews_s": top_no,
+        "ratio_top_to_full_no_overviews": top_no / full,
+        "overview_factors": factors,
+        "build_overviews_s": t_build,
+        "full_resolution_tile_with_overviews_s": full_ov,
+        "top_level_tile_with_overviews_s": top_ov,
+        "middle_level_tile_with_overviews_s": mid_ov,
+        "ratio_top_to_full_with_overviews": top_ov / full_ov,
+    }
+
+
 BENCHMARKS = [
+    bench_annotate_tiles,
     bench_mosaic_inference,
     bench_localise_workers,
     bench_complexity_rasters,

@@ -244,3 +244,34 @@ def test_detections_import_for_verification(tmp_path):
     assert s.import_table(det) == 2
     assert sorted(a["detection_id"] for a in s.items.values()) == [7, 8]
     assert _store(tmp_path).items == s.items
+
+
+def test_overviews_are_written_beside_the_mosaic(tmp_path):
+    import numpy as np
+    import rasterio
+    from rasterio.transform import from_origin
+
+    from reefcensus.annotate.server import build_overviews
+
+    path = tmp_path / "m.tif"
+    with rasterio.open(
+        path,
+        "w",
+        driver="GTiff",
+        width=1100,
+        height=600,
+        count=3,
+        dtype="uint8",
+        crs="EPSG:32755",
+        transform=from_origin(0, 0, 1, 1),
+    ) as ds:
+        ds.write(np.full((3, 600, 1100), 120, np.uint8))
+    assert build_overviews(path) == [2, 4]  # 1100 / 8 < 256
+    assert Path(str(path) + ".ovr").exists()
+    src = Source(path)
+    assert src.has_overviews
+    png = src.tile_png("m", 2, 0, 0)
+    import cv2
+
+    tile = cv2.imdecode(np.frombuffer(png, np.uint8), cv2.IMREAD_UNCHANGED)
+    assert tile.shape == (150, 256, 4) and (tile[..., 0] == 120).all()

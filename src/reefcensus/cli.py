@@ -1159,14 +1159,27 @@ def annotate(
     ] = None,
     box_size: Annotated[float, typer.Option(help="box size (px) of a one-click point")] = 24.0,
     port: Annotated[int, typer.Option(help="port on 127.0.0.1 (0: a free one)")] = 0,
+    build_overviews: Annotated[
+        bool, typer.Option(help="write GDAL overviews (.ovr) first: instant zoomed-out views")
+    ] = False,
 ) -> None:
     """Annotate in the browser: one-click points, boxes, or verifying detections. Every
     change is saved at once to OUTPUT; exports COCO JSON and the point CSV."""
     from reefcensus.annotate.server import Source, make_server
+    from reefcensus.annotate.server import build_overviews as write_overviews
     from reefcensus.annotate.store import AnnotationStore
 
     try:
+        if build_overviews and source.is_file():
+            factors = write_overviews(source)
+            err.print(f"overviews x{factors} written to {source}.ovr", highlight=False)
         src = Source(source)
+        if src.kind == "mosaic" and not src.has_overviews and max(src.sizes[source.stem]) > 8192:
+            err.print(
+                "this mosaic has no overviews: zoomed-out views read all of it; "
+                "run once with --build-overviews",
+                highlight=False,
+            )
         names = [s.strip() for s in labels.split(",") if s.strip()]
         store = AnnotationStore(output, src.sizes, names, box_size_px=box_size)
         if import_ is not None:

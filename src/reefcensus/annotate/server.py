@@ -59,6 +59,7 @@ class Source:
                 if ds.count < 3:
                     raise ValueError(f"{self.path}: {ds.count} band(s), expected an RGB mosaic")
                 self.sizes = {self.path.stem: (ds.width, ds.height)}
+                self.has_overviews = bool(ds.overviews(1))
         self._lock = threading.Lock()
 
     def _read_image(self, image_id: str) -> np.ndarray:
@@ -135,6 +136,24 @@ class Source:
         )
         _, buf = cv2.imencode(".png", img)
         return bytes(buf)
+
+
+def build_overviews(path: str | Path) -> list[int]:
+    """Write GDAL overviews (an external ``.ovr``, the mosaic itself untouched) so that
+    zoomed-out tiles of a huge mosaic are read from a small pyramid level, not decimated
+    from the whole mosaic.  Returns the decimation factors."""
+    import rasterio
+    from rasterio.enums import Resampling
+
+    # TIFF_USE_OVR: GDAL writes PATH.ovr beside the mosaic instead of into it
+    with rasterio.Env(TIFF_USE_OVR=True), rasterio.open(path, "r+") as ds:
+        factors, f = [], 2
+        while max(ds.width, ds.height) / f >= TILE:
+            factors.append(f)
+            f *= 2
+        if factors:
+            ds.build_overviews(factors, Resampling.average)
+    return factors
 
 
 class _Handler(BaseHTTPRequestHandler):
