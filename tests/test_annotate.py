@@ -275,3 +275,11 @@ def test_overviews_are_written_beside_the_mosaic(tmp_path):
 
     tile = cv2.imdecode(np.frombuffer(png, np.uint8), cv2.IMREAD_UNCHANGED)
     assert tile.shape == (150, 256, 4) and (tile[..., 0] == 120).all()
+
+
+def test_static_files_are_only_the_shipped_ones(server):
+    base, _, _ = server
+    status, js = call(base, "GET", "/static/openseadragon.min.js")
+    assert status == 200 and b"OpenSeadragon" in js[:2000]
+    assert call(base, "GET", "/static/..%2F..%2Fstore.py")[0] == 404
+    assert call(base, "GET", "/static/secret.txt")[0] == 404

@@ -48,23 +48,32 @@ def test_click_points_switch_label_draw_a_box_and_reload(page_server, tmp_path):
         page = browser.new_page(viewport={"width": 900, "height": 700})
         page.goto(url)
         page.wait_for_function("document.getElementById('label').textContent === 'urchin'")
+        page.wait_for_function("viewer && viewer.world.getItemCount() === 1")
         canvas = page.locator("#view")
         box = canvas.bounding_box()
         assert box is not None
-        for dx, dy in ((100, 100), (200, 150), (300, 120)):
-            page.mouse.click(box["x"] + dx, box["y"] + dy)
+        cx, cy = box["x"] + box["width"] / 2, box["y"] + box["height"] / 2  # the image's centre
+        for dx, dy in ((-150, -150), (-50, -100), (50, -120)):
+            page.mouse.click(cx + dx, cy + dy)
             page.wait_for_function("document.getElementById('status').textContent === 'saved'")
             page.evaluate("document.getElementById('status').textContent = ''")
         page.keyboard.press("2")  # lobster
         page.wait_for_function("document.getElementById('label').textContent === 'lobster'")
-        page.mouse.move(box["x"] + 400, box["y"] + 300)
+        page.mouse.move(cx + 60, cy + 60)
+        page.keyboard.down("Shift")  # shift-drag draws a box; a plain drag pans
         page.mouse.down()
-        page.mouse.move(box["x"] + 450, box["y"] + 340, steps=5)
+        page.mouse.move(cx + 110, cy + 100, steps=5)
         page.mouse.up()
+        page.keyboard.up("Shift")
         page.wait_for_function("document.getElementById('status').textContent === 'saved'")
         page.reload()
         page.wait_for_function("document.getElementById('label').textContent === 'urchin'")
+        page.wait_for_function("document.querySelectorAll('.ann').length === 4")
         items = page.evaluate("fetch('/api/annotations').then(r => r.json())")
+        page.keyboard.press("r")  # a random place to annotate next
+        page.wait_for_function(
+            "document.getElementById('status').textContent === 'random sample 1'"
+        )
         page.wait_for_timeout(300)  # let the tiles arrive for the screenshot
         page.screenshot(path=str(tmp_path / "annotate.png"))
         browser.close()

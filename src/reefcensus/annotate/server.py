@@ -204,6 +204,13 @@ class _Handler(BaseHTTPRequestHandler):
         if method == "GET" and not parts:
             page = resources.files("reefcensus.annotate") / "static" / "index.html"
             return self._send(200, page.read_bytes(), "text/html; charset=utf-8")
+        if method == "GET" and len(parts) == 2 and parts[0] == "static":
+            static = resources.files("reefcensus.annotate") / "static"
+            names = {p.name for p in static.iterdir()}
+            if parts[1] not in names:  # only the shipped files, never a path
+                raise AnnotationError(f"no static file {parts[1]!r}", status=404)
+            ctype = "text/javascript" if parts[1].endswith(".js") else "text/plain"
+            return self._send(200, (static / parts[1]).read_bytes(), ctype)
         if method == "GET" and parts == ["api", "info"]:
             return self._json(
                 200,
