@@ -4,11 +4,14 @@ a message naming the extra, the device chosen at run time, and seeding."""
 from __future__ import annotations
 
 import random
+from importlib import resources
+from os import PathLike
+from pathlib import Path
 from types import ModuleType
 
 import numpy as np
 
-from reefcensus.errors import MissingDependencyError
+from reefcensus.errors import InputError, MissingDependencyError
 
 
 def require_torch(feature: str) -> tuple[ModuleType, ModuleType]:
@@ -38,3 +41,25 @@ def seed_everything(seed: int) -> None:
     random.seed(seed)
     np.random.seed(seed % 2**32)  # noqa: NPY002 (third-party code that uses the global RNG)
     torch.manual_seed(seed)
+
+
+def bundled_files(package: str) -> dict[str, Path]:
+    """Checkpoints shipped in ``package``'s ``checkpoints`` folder, by name (file stem)."""
+    root = Path(str(resources.files(package) / "checkpoints"))
+    return {p.stem: p for p in sorted(root.glob("*.pt"))} if root.is_dir() else {}
+
+
+def resolve_bundled(name_or_path: str | PathLike[str], package: str, what: str) -> Path:
+    """A checkpoint file, or the bundled one of that name; an :class:`InputError` naming
+    the bundled ones otherwise."""
+    p = Path(name_or_path)
+    if p.is_file():
+        return p
+    bundled = bundled_files(package)
+    if str(name_or_path) in bundled:
+        return bundled[str(name_or_path)]
+    raise InputError(
+        p,
+        f"no such {what} file or bundled name",
+        expected=f"a .pt file or one of {sorted(bundled)}",
+    )

@@ -33,6 +33,23 @@ from reefcensus.annotate.store import AnnotationError, AnnotationStore
 TILE = 256
 
 
+def _image_size(path: Path) -> tuple[int, int]:
+    """(width, height) from the file's header only (GDAL), not by decoding the image: a
+    survey of thousands of frames opens at once."""
+    import warnings
+
+    import rasterio
+    from rasterio.errors import NotGeoreferencedWarning, RasterioIOError
+
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", NotGeoreferencedWarning)  # a plain photo
+            with rasterio.open(path) as ds:
+                return int(ds.width), int(ds.height)
+    except RasterioIOError:
+        raise ValueError(f"{path}: cannot read image") from None
+
+
 class Source:
     """Pixels to annotate: one mosaic GeoTIFF, or a folder of raw images."""
 
@@ -43,14 +60,7 @@ class Source:
 
             self.kind = "images"
             self.files = image_files(self.path)
-            self.sizes = {}
-            import cv2
-
-            for key, f in self.files.items():
-                img = cv2.imread(str(f), cv2.IMREAD_UNCHANGED)
-                if img is None:
-                    raise ValueError(f"{f}: cannot read image")
-                self.sizes[key] = (int(img.shape[1]), int(img.shape[0]))
+            self.sizes = {key: _image_size(f) for key, f in self.files.items()}
         else:
             import rasterio
 
@@ -262,14 +272,7 @@ class _Handler(BaseHTTPRequestHandler):
             )
         if method == "GET" and len(parts) == 2 and parts[0] == "crop":
             a = st._get(int(parts[1].removesuffix(".png")))
-            half = st.box_size_px / 2
-            box = (
-                a.get("xmin", a["u"] - half),
-                a.get("ymin", a["v"] - half),
-                a.get("xmax", a["u"] + half),
-                a.get("ymax", a["v"] + half),
-            )
-            return self._send(200, src.crop_png(a["image_id"], box), "image/png")
+            return self._send(200, src.crop_png(a["image_id"], st.box(a)), "image/png")
         if method == "GET" and parts == ["api", "export"]:
             fmt = query.get("format", "coco")
             suffix = {"coco": ".coco.json", "points": ".points.csv"}.get(fmt)

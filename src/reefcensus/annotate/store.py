@@ -135,7 +135,7 @@ class AnnotationStore:
         return self.items[ann_id]
 
     # ------------------------------------------------------------------ operations
-    def _apply(self, op: dict, *, record: bool = True) -> dict | None:
+    def _apply(self, op: dict, *, record: bool = True) -> None:
         kind = op["op"]
         if kind == "add":
             self.items[op["item"]["id"]] = copy.deepcopy(op["item"])
@@ -147,7 +147,6 @@ class AnnotationStore:
             self.undo_stack.append(op)
             self.redo_stack.clear()
         self._save()
-        return self.items.get(op.get("item", op.get("after", {})).get("id"))
 
     def _new_item(self, body: dict) -> dict:
         image_id = body.get("image_id")
@@ -217,17 +216,20 @@ class AnnotationStore:
             return True
 
     # ------------------------------------------------------------------ import / export
+    def box(self, a: dict) -> tuple[float, float, float, float]:
+        """An annotation's box; a point gets the one-click box size around it."""
+        if a["kind"] == "point":
+            half = self.box_size_px / 2
+            return (a["u"] - half, a["v"] - half, a["u"] + half, a["v"] + half)
+        return (a["xmin"], a["ymin"], a["xmax"], a["ymax"])
+
     def table(self) -> pd.DataFrame:
         """The annotations as a detections table (points get the one-click box size)."""
         from reefcensus.survey.annotations import detections_frame
 
-        half = self.box_size_px / 2
         rows = []
         for a in (self.items[k] for k in sorted(self.items)):
-            if a["kind"] == "point":
-                box = (a["u"] - half, a["v"] - half, a["u"] + half, a["v"] + half)
-            else:
-                box = (a["xmin"], a["ymin"], a["xmax"], a["ymax"])
+            box = self.box(a)
             rows.append(
                 {
                     "annotation_id": a["id"],

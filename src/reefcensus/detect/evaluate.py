@@ -231,12 +231,33 @@ def density_validation(
     return {"quadrats": table, **stats}
 
 
+def mosaic_point_boxes(points: pd.DataFrame, image_id: str) -> pd.DataFrame:
+    """True boxes (source mosaic) from the simulator's mosaic points: ``u, v, label`` and the
+    true ``size_px`` of each individual."""
+    from reefcensus.survey.annotations import detections_frame
+
+    half = points["size_px"].to_numpy() / 2
+    u, v = points["u"].to_numpy(), points["v"].to_numpy()
+    m = pd.DataFrame(
+        {
+            "image_id": image_id,
+            "label": points["label"].to_numpy(),
+            "xmin": u - half,
+            "ymin": v - half,
+            "xmax": u + half,
+            "ymax": v + half,
+            "source": "mosaic",
+        }
+    )
+    return detections_frame(m)
+
+
 def simulated_truth(survey_dir, mosaic_stem: str = "mosaic") -> pd.DataFrame | None:
     """True boxes of a simulated survey: raw-image boxes (``truth/boxes_coco.json``) and
     mosaic urchins (``truth/mosaic_points.csv``, true sizes); None for a real survey."""
     from pathlib import Path
 
-    from reefcensus.survey.annotations import detections_frame, read_coco
+    from reefcensus.survey.annotations import read_coco
 
     truth = Path(survey_dir) / "truth"
     if not (truth / "boxes_coco.json").exists():
@@ -244,21 +265,7 @@ def simulated_truth(survey_dir, mosaic_stem: str = "mosaic") -> pd.DataFrame | N
     parts = [read_coco(truth / "boxes_coco.json").table.assign(source="image")]
     points = truth / "mosaic_points.csv"
     if points.exists():
-        p = pd.read_csv(points)
-        half = p["size_px"].to_numpy() / 2
-        u, v = p["u"].to_numpy(), p["v"].to_numpy()
-        m = pd.DataFrame(
-            {
-                "image_id": mosaic_stem,
-                "label": p["label"],
-                "xmin": u - half,
-                "ymin": v - half,
-                "xmax": u + half,
-                "ymax": v + half,
-                "source": "mosaic",
-            }
-        )
-        parts.append(detections_frame(m))
+        parts.append(mosaic_point_boxes(pd.read_csv(points), mosaic_stem))
     return pd.concat(parts, ignore_index=True)
 
 

@@ -18,17 +18,9 @@ import numpy as np
 import pandas as pd
 
 from reefcensus.detect.data import mosaic_samples, points_to_boxes, tile_grid
-from reefcensus.detect.evaluate import mean_average_precision
+from reefcensus.detect.evaluate import mean_average_precision, mosaic_point_boxes
 from reefcensus.detect.predict import Detector, predict_mosaic
 from reefcensus.detect.train import TrainConfig, train_detector
-
-
-def truth_boxes(points: pd.DataFrame, image_id: str) -> pd.DataFrame:
-    """True urchin boxes in the mosaic from the simulator's ``truth/mosaic_points.csv``."""
-    half = points["size_px"].to_numpy() / 2
-    u, v = points["u"].to_numpy(), points["v"].to_numpy()
-    t = points.assign(xmin=u - half, xmax=u + half, ymin=v - half, ymax=v + half)
-    return t.assign(image_id=image_id, score=1.0)
 
 
 def annotate_tiles(
@@ -97,7 +89,7 @@ def finetune_experiment(
         tile, overlap = generic.spec.tile_size, 64
         split = width / 2
         test = points[points["u"] >= split + box_size_m / res]
-        truth = truth_boxes(test, mosaic.stem)
+        truth = mosaic_point_boxes(test, mosaic.stem)
         tiles, annotated = annotate_tiles(
             points,
             width,

@@ -264,23 +264,16 @@ def save_checkpoint(
 
 
 def bundled_checkpoints() -> dict[str, Path]:
-    """Checkpoints that ship with the package, by name."""
-    root = Path(str(resources.files("reefcensus.detect") / "checkpoints"))
-    return {p.stem: p for p in sorted(root.glob("*.pt"))} if root.is_dir() else {}
+    """Detector checkpoints that ship with the package, by name."""
+    from reefcensus.torch_utils import bundled_files
+
+    return bundled_files("reefcensus.detect")
 
 
 def resolve_checkpoint(name_or_path: str | PathLike[str]) -> Path:
-    p = Path(name_or_path)
-    if p.is_file():
-        return p
-    bundled = bundled_checkpoints()
-    if str(name_or_path) in bundled:
-        return bundled[str(name_or_path)]
-    raise InputError(
-        p,
-        "no such checkpoint file or bundled checkpoint name",
-        expected=f"a .pt file or one of {sorted(bundled)}",
-    )
+    from reefcensus.torch_utils import resolve_bundled
+
+    return resolve_bundled(name_or_path, "reefcensus.detect", "checkpoint")
 
 
 def load_checkpoint(name_or_path: str | PathLike[str], *, device=None):

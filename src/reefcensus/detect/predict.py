@@ -20,6 +20,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from reefcensus.cluster import dask_client, require_dask
 from reefcensus.detect.data import (
     CENTRE_TO_CORNER,
     batches,
@@ -31,7 +32,7 @@ from reefcensus.detect.data import (
     to_tensor,
 )
 from reefcensus.detect.model import DetectorSpec, load_checkpoint
-from reefcensus.errors import InputError, MissingDependencyError
+from reefcensus.errors import InputError
 from reefcensus.progress import progress
 from reefcensus.survey.annotations import detections_frame
 
@@ -182,22 +183,13 @@ def predict_images_dask(
 ) -> pd.DataFrame:
     """:func:`predict_images` over dask workers (each loads the checkpoint once, on CPU);
     the result equals the serial one."""
-    try:
-        from dask.distributed import Client, LocalCluster
-    except ImportError:
-        raise MissingDependencyError("dask[distributed]", "dist", "Parallel detection") from None
+    require_dask("Parallel detection")
     from reefcensus.detect.model import resolve_checkpoint
 
     path = str(resolve_checkpoint(checkpoint).resolve())
     mtime = Path(path).stat().st_mtime
     table = image_table(images, None if base is None else Path(base))
-    cluster = None
-    if scheduler is None:
-        cluster = LocalCluster(
-            n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None
-        )
-    client = Client(cluster if cluster is not None else scheduler)
-    try:
+    with dask_client(workers, scheduler, feature="Parallel detection") as client:
         futures = [
             client.submit(
                 _predict_chunk, path, mtime, chunk, batch_size, score_threshold, pure=False
@@ -207,10 +199,6 @@ def predict_images_dask(
             )
         ]
         parts = client.gather(futures)
-    finally:
-        client.close()
-        if cluster is not None:
-            cluster.close()
     out = pd.concat(parts, ignore_index=True)
     out["detection_id"] = np.arange(len(out), dtype=np.int64)
     return out

@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from reefcensus.errors import MissingDependencyError
+from reefcensus.cluster import dask_client, require_dask
 
 
 @lru_cache(maxsize=4)
@@ -63,10 +63,7 @@ def localise_images_dask(
     backend: str = "auto",
 ) -> pd.DataFrame:
     """:func:`~reefcensus.localise.localise.localise_images` split over dask workers."""
-    try:
-        from dask.distributed import Client, LocalCluster
-    except ImportError:
-        raise MissingDependencyError("dask[distributed]", "dist", "Parallel localisation") from None
+    require_dask("Parallel localisation")
     if not flat_seafloor and mesh_path is None:
         raise ValueError("a mesh path is needed unless flat_seafloor=True")
     if len(detections) == 0:  # nothing to distribute: the (empty) localised table
@@ -76,13 +73,7 @@ def localise_images_dask(
     mesh = None if mesh_path is None else str(Path(mesh_path).resolve())
     mtime = Path(mesh).stat().st_mtime if mesh else 0.0
     parts = chunks_by_image(detections, chunk_size)
-    cluster = None
-    if scheduler is None:
-        cluster = LocalCluster(
-            n_workers=workers, threads_per_worker=1, processes=True, dashboard_address=None
-        )
-    client = Client(cluster if cluster is not None else scheduler)
-    try:
+    with dask_client(workers, scheduler, feature="Parallel localisation") as client:
         futures = []
         for rows in parts:
             sub = detections.iloc[rows]
@@ -102,10 +93,6 @@ def localise_images_dask(
                 )
             )
         results = client.gather(futures)
-    finally:
-        client.close()
-        if cluster is not None:
-            cluster.close()
     out = pd.concat(results, ignore_index=True)
     position = np.concatenate(parts)
     return out.iloc[np.argsort(position, kind="stable")].reset_index(drop=True)

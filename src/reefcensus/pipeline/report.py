@@ -13,13 +13,9 @@ import pandas as pd
 def _individuals_figure(
     survey, individuals: pd.DataFrame, localised: pd.DataFrame, path: Path
 ) -> Path:
-    import matplotlib
+    from reefcensus.report.figures import pyplot, read_decimated, save_figure
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    from reefcensus.report.figures import read_decimated
-
+    plt = pyplot()
     fig, ax = plt.subplots(figsize=(7, 6), dpi=100)
     if survey.mosaic_path is not None:
         data, extent = read_decimated(survey.mosaic_path, [1, 2, 3], max_pixels=800)
@@ -43,10 +39,7 @@ def _individuals_figure(
     ax.set_title("localised detections and individuals")
     ax.ticklabel_format(useOffset=False, style="plain")
     ax.tick_params(axis="x", labelrotation=30)
-    fig.tight_layout()
-    fig.savefig(path)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path)
 
 
 def write_report(out: Path, survey, record: dict) -> Path:
@@ -61,7 +54,7 @@ def write_report(out: Path, survey, record: dict) -> Path:
     figs["Localised detections and individuals"] = _individuals_figure(
         survey, individuals, localised, out / "fig_individuals.png"
     )
-    validation = _detector_figures(out, survey, record, figs)
+    validation = _detector_figures(out, survey, record, figs, localised)
     seg_line = _segment_figures(out, survey, record, figs)
     hyp = pd.read_csv(out / "hypotheses.csv")
     if len(hyp):
@@ -162,7 +155,9 @@ figure{{display:inline-block;margin:0.5em;max-width:480px}}img{{max-width:100%}}
     return path
 
 
-def _detector_figures(out: Path, survey, record: dict, figs: dict) -> dict | None:
+def _detector_figures(
+    out: Path, survey, record: dict, figs: dict, loc: pd.DataFrame
+) -> dict | None:
     """Detections over the mosaic; with a simulated survey's truth, the PR and ROC curves.
     Only when the detector ran in this pipeline."""
     from reefcensus.detect.evaluate import simulated_truth, validate_detections
@@ -172,7 +167,6 @@ def _detector_figures(out: Path, survey, record: dict, figs: dict) -> dict | Non
     if "checkpoint" not in stage:
         return None
     det = pd.read_parquet(out / "detections.parquet")
-    loc = pd.read_parquet(out / "localised.parquet")
     if survey.mosaic_path is not None:
         m = loc[(loc["source"] == "mosaic") & (loc["status"] == "hit")]
         tracks = Path(record["survey"]).parent / "truth" / "tracks.csv"

@@ -27,10 +27,7 @@ def read_decimated(raster_path, bands: list[int], *, max_pixels: int = 1000, mas
 def plot_survey_overview(survey, path: str | PathLike[str], *, max_pixels: int = 1200) -> Path:
     """The vehicle track (image positions) over the mosaic, or over the DEM when there is no
     mosaic; the raster is read decimated, never whole.  Returns the PNG path."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     fig, ax = plt.subplots(figsize=(7, 6), dpi=120)
     raster = survey.mosaic_path or survey.dem_path
@@ -63,12 +60,7 @@ def plot_survey_overview(survey, path: str | PathLike[str], *, max_pixels: int =
     ax.set_aspect("equal")
     ax.ticklabel_format(useOffset=False, style="plain")
     ax.tick_params(axis="x", labelrotation=30)
-    fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path)
 
 
 def write_raster_preview(
@@ -144,10 +136,7 @@ def survey_hypotheses(hypotheses):
 def plot_hypotheses(hypotheses, path: str | PathLike[str]) -> Path:
     """Hypothesis score against abundance for the whole survey (thesis Fig. 5.15): the best
     hypothesis (ringed) and its neighbours that change one group's association."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     sh = survey_hypotheses(hypotheses)
     fig, ax = plt.subplots(figsize=(6, 4.5), dpi=120)
@@ -164,20 +153,12 @@ def plot_hypotheses(hypotheses, path: str | PathLike[str]) -> Path:
     ax.set_xlabel("abundance (individuals)")
     ax.set_ylabel("hypothesis score (log-likelihood ratio)")
     ax.legend(loc="best")
-    fig.tight_layout()
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(path)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path)
 
 
 def plot_raster(tif: Path, path: Path, title: str, label: str, points=None) -> Path:
     """A single-band GeoTIFF as a map with a colour bar, optional points on top (PNG)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
     import rasterio
 
     with rasterio.open(tif) as ds:
@@ -191,13 +172,11 @@ def plot_raster(tif: Path, path: Path, title: str, label: str, points=None) -> P
     ax.set_title(title)
     ax.ticklabel_format(useOffset=False, style="plain")
     ax.tick_params(axis="x", labelrotation=30)
-    fig.tight_layout()
-    fig.savefig(path)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path)
 
 
-def _save(fig, path) -> Path:
+def save_figure(fig, path) -> Path:
+    """Lay out, write (creating the folder) and close a figure; returns its path."""
     import matplotlib.pyplot as plt
 
     path = Path(path)
@@ -208,7 +187,8 @@ def _save(fig, path) -> Path:
     return path
 
 
-def _pyplot():
+def pyplot():
+    """matplotlib.pyplot on the non-interactive Agg backend."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -228,7 +208,7 @@ def plot_detection_map(
 ) -> Path:
     """Detections (``x, y, label, score`` in the mosaic CRS) over the decimated mosaic,
     with the truth as open circles when given."""
-    plt = _pyplot()
+    plt = pyplot()
     data, extent = read_decimated(mosaic_path, [1, 2, 3], max_pixels=max_pixels)
     fig, ax = plt.subplots(figsize=(7, 6.5), dpi=120)
     ax.imshow(np.moveaxis(data, 0, -1), extent=extent, interpolation="nearest")
@@ -261,12 +241,12 @@ def plot_detection_map(
     ax.ticklabel_format(useOffset=False, style="plain")
     ax.tick_params(axis="x", labelrotation=30)
     ax.set_title(title or f"{len(detections)} detections on {Path(mosaic_path).name}")
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def plot_roc(roc: dict, path: str | PathLike[str], *, title: str = "ROC of verified detections"):
     """ROC curve with the threshold nearest (FPR=0, TPR=1) marked (thesis Fig. 5.4)."""
-    plt = _pyplot()
+    plt = pyplot()
     fig, ax = plt.subplots(figsize=(4.8, 4.5), dpi=120)
     ax.plot(roc["fpr"], roc["tpr"], "-", color="C0", label=f"AUC {roc['auc']:.3f}")
     ax.plot([0, 1], [0, 1], ":", color="grey", lw=0.8)
@@ -283,12 +263,12 @@ def plot_roc(roc: dict, path: str | PathLike[str], *, title: str = "ROC of verif
     ax.set_ylim(-0.02, 1.02)
     ax.set_title(f"{title}\n{roc['n_true']} true, {roc['n_false']} false")
     ax.legend(loc="lower right", fontsize=8)
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def plot_precision_recall(result: dict, path: str | PathLike[str]) -> Path:
     """Precision-recall curves at IoU 0.5, one per class, with the AP in the legend."""
-    plt = _pyplot()
+    plt = pyplot()
     fig, ax = plt.subplots(figsize=(4.8, 4.5), dpi=120)
     for label, (recall, precision) in result["pr"].items():
         ax.plot(recall, precision, "-", label=f"{label}: AP {result['per_class'][label]:.3f}")
@@ -298,7 +278,7 @@ def plot_precision_recall(result: dict, path: str | PathLike[str]) -> Path:
     ax.set_ylim(0, 1.02)
     ax.set_title(f"precision-recall at IoU 0.5 (mAP {result['map']:.3f})")
     ax.legend(loc="lower left", fontsize=8)
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def plot_iou_vs_cover(scores, path: str | PathLike[str], *, window: int = 10) -> Path:
@@ -306,7 +286,7 @@ def plot_iou_vs_cover(scores, path: str | PathLike[str], *, window: int = 10) ->
     its standard error band, one colour per model (thesis Fig. 6.8)."""
     from reefcensus.segment.evaluate import LOW_COVER, moving_average
 
-    plt = _pyplot()
+    plt = pyplot()
     fig, ax = plt.subplots(figsize=(6, 4.2), dpi=120)
     for k, (name, g) in enumerate(scores.groupby("model", sort=False)):
         m = moving_average(g, window)
@@ -327,7 +307,7 @@ def plot_iou_vs_cover(scores, path: str | PathLike[str], *, window: int = 10) ->
     ax.set_ylim(-0.02, 1.02)
     ax.set_title(f"IoU against cover ({window}-tile moving mean ± SE)")
     ax.legend(fontsize=8)
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def plot_cover_overlay(
@@ -339,7 +319,7 @@ def plot_cover_overlay(
     title: str = "predicted cover",
 ) -> Path:
     """The mosaic with the predicted mask (class 1) overlaid in magenta."""
-    plt = _pyplot()
+    plt = pyplot()
     rgb, extent = read_decimated(mosaic_path, [1, 2, 3], max_pixels=max_pixels)
     with open_raster(mask_path, require_crs=False) as ds:
         m = ds.read(1, out_shape=rgb.shape[1:], resampling=Resampling.nearest)
@@ -355,14 +335,11 @@ def plot_cover_overlay(
     ax.set_ylabel("Northing (m)")
     ax.ticklabel_format(useOffset=False, style="plain")
     ax.tick_params(axis="x", labelrotation=30)
-    return _save(fig, path)
+    return save_figure(fig, path)
 
 
 def plot_trend(summary, site: str, year: str, path: Path) -> Path:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     fig, ax = plt.subplots(figsize=(6, 4), dpi=110)
     for name, g in summary.groupby(site):
@@ -373,17 +350,11 @@ def plot_trend(summary, site: str, year: str, path: Path) -> Path:
     ax.set_xlabel(year)
     ax.set_ylabel("mean (+/- 1 SE)")
     ax.legend(title=site)
-    fig.tight_layout()
-    fig.savefig(path)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path)
 
 
 def plot_presence_random(table, path: Path) -> Path:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     pres, rand = table.attrs["values"]
     cols = list(pres.columns)
@@ -393,17 +364,11 @@ def plot_presence_random(table, path: Path) -> Path:
         ax.hist(pres[c].dropna(), bins=20, alpha=0.6, density=True, label="presence")
         ax.set_title(c, fontsize=8)
     axes[0][0].legend()
-    fig.tight_layout()
-    fig.savefig(path)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path)
 
 
 def plot_robustness(summary, path: Path) -> Path:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = pyplot()
 
     fig, axes = plt.subplots(1, 2, figsize=(9, 3.8), dpi=110)
     for ax, col, title in (
@@ -420,7 +385,4 @@ def plot_robustness(summary, path: Path) -> Path:
         for (i, j), v in np.ndenumerate(grid.to_numpy()):
             ax.text(j, i, f"{v:.2f}", ha="center", va="center", color="w", fontsize=8)
         fig.colorbar(im, ax=ax)
-    fig.tight_layout()
-    fig.savefig(path)
-    plt.close(fig)
-    return path
+    return save_figure(fig, path)

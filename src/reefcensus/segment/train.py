@@ -18,31 +18,24 @@ from reefcensus.errors import InputError
 from reefcensus.progress import progress_bar
 from reefcensus.segment.data import Tile
 from reefcensus.segment.models import THESIS_FEATURES, build_model, uses_dem
-from reefcensus.torch_utils import choose_device, require_torch, seed_everything
+from reefcensus.torch_utils import (
+    bundled_files,
+    choose_device,
+    require_torch,
+    resolve_bundled,
+    seed_everything,
+)
 
 CHECKPOINT_FORMAT = "reefcensus-segmenter"
 
 
 def bundled_segmenters() -> dict[str, Path]:
     """Segmentation checkpoints that ship with the package, by name."""
-    from importlib import resources
-
-    root = Path(str(resources.files("reefcensus.segment") / "checkpoints"))
-    return {p.stem: p for p in sorted(root.glob("*.pt"))} if root.is_dir() else {}
+    return bundled_files("reefcensus.segment")
 
 
 def resolve_segmenter(name_or_path: str | PathLike[str]) -> Path:
-    p = Path(name_or_path)
-    if p.is_file():
-        return p
-    bundled = bundled_segmenters()
-    if str(name_or_path) in bundled:
-        return bundled[str(name_or_path)]
-    raise InputError(
-        p,
-        "no such segmentation checkpoint file or bundled name",
-        expected=f"a .pt file or one of {sorted(bundled)}",
-    )
+    return resolve_bundled(name_or_path, "reefcensus.segment", "segmentation checkpoint")
 
 
 @dataclass(frozen=True, kw_only=True)
