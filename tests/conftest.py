@@ -75,3 +75,81 @@ def full_disk_annotate():
         proc.wait(10)
         if proc.stdout:
             proc.stdout.close()
+
+
+# ------------------------------------------------------------------ PostgreSQL + PostGIS
+PG_BIN = Path("/usr/lib/postgresql/15/bin")
+POSTGIS_CONTROL = Path("/usr/share/postgresql/15/extension/postgis.control")
+
+
+def _as_cluster_owner(cmd: list[str]) -> list[str]:
+    """initdb and postgres refuse to run as root: as root, run them as the ``postgres`` user."""
+    return ["runuser", "-u", "postgres", "--", *cmd] if os.geteuid() == 0 else cmd
+
+
+def _free_port() -> int:
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+@pytest.fixture(scope="session")
+def postgres_url():
+    """A PostgreSQL URL with PostGIS: ``REEFCENSUS_TEST_POSTGRES_URL`` when set (an existing
+    server; the tests make and drop their own databases on it), else a throw-away cluster
+    (initdb in a temporary folder, a free port, stopped and removed at the end).  Skipped, with
+    the reason, where PostgreSQL 15 or PostGIS is not installed (``tools/install-postgis.sh``)."""
+    given = os.environ.get("REEFCENSUS_TEST_POSTGRES_URL")
+    if given:
+        yield given
+        return
+    import shutil
+    import tempfile
+
+    if not (PG_BIN / "initdb").exists():
+        pytest.skip(f"PostgreSQL 15 not installed ({PG_BIN}): run tools/install-postgis.sh")
+    if not POSTGIS_CONTROL.exists():
+        pytest.skip(f"PostGIS not installed ({POSTGIS_CONTROL}): run tools/install-postgis.sh")
+    root = Path(tempfile.mkdtemp(prefix="reefcensus-pg-"))
+    data = root / "data"
+    if os.geteuid() == 0:
+        shutil.chown(root, "postgres", "postgres")
+    port = _free_port()
+    try:
+        subprocess.run(
+            _as_cluster_owner(
+                [str(PG_BIN / "initdb"), "-D", str(data), "-A", "trust", "-U", "postgres"]
+            ),
+            check=True,
+            capture_output=True,
+        )
+        subprocess.run(
+            _as_cluster_owner(
+                [
+                    str(PG_BIN / "pg_ctl"),
+                    "-D",
+                    str(data),
+                    "-l",
+                    str(root / "log"),
+                    "-w",
+                    "-o",
+                    f"-p {port} -k {root} -c listen_addresses=127.0.0.1 -c fsync=off",
+                    "start",
+                ]
+            ),
+            check=True,
+            capture_output=True,
+        )
+    except subprocess.CalledProcessError as exc:
+        shutil.rmtree(root, ignore_errors=True)
+        pytest.fail(f"could not start a throw-away PostgreSQL: {exc.stderr.decode()[-500:]}")
+    try:
+        yield f"postgresql://postgres@127.0.0.1:{port}/postgres"
+    finally:
+        subprocess.run(
+            _as_cluster_owner([str(PG_BIN / "pg_ctl"), "-D", str(data), "-m", "fast", "stop"]),
+            capture_output=True,
+        )
+        shutil.rmtree(root, ignore_errors=True)

@@ -4,6 +4,8 @@ Example::
 
     [survey]
     name = "demo reef"
+    site = "North Point"              # optional: the monitoring site (the catalogue's key)
+    date = 2024-03-18                 # optional: the survey day (else the first image's)
     crs = "EPSG:32755"                # or omit, and give the origin for a local ENU frame
     origin_latitude = -14.688         # origin of northing/easting in the navigation
     origin_longitude = 145.448
@@ -28,6 +30,7 @@ Paths are relative to the TOML file.
 
 from __future__ import annotations
 
+import datetime
 import tomllib
 from pathlib import Path
 from typing import Literal
@@ -43,6 +46,9 @@ class _Strict(BaseModel):
 
 class SurveySection(_Strict):
     name: str = "survey"
+    #: the monitoring site and day, for a catalogue of many surveys (``reefcensus catalogue``)
+    site: str | None = None
+    date: datetime.date | None = None
     crs: str | int | None = None
     origin_latitude: float | None = Field(default=None, ge=-90, le=90)
     origin_longitude: float | None = Field(default=None, ge=-180, le=180)
