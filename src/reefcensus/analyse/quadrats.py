@@ -125,15 +125,30 @@ def compare_counts(automated: np.ndarray, manual: np.ndarray) -> dict:
 
 
 def anova_site_year(
-    table: pd.DataFrame, value: str = "density_per_m2", site: str = "site", year: str = "year"
+    table: pd.DataFrame,
+    value: str = "density_per_m2",
+    site: str = "site",
+    year: str = "year",
+    *,
+    interaction: bool | None = None,
 ) -> pd.DataFrame:
-    """Two-way fixed-effects ANOVA of ``value`` on Site x Year (statsmodels, type II)."""
+    """Two-way fixed-effects ANOVA of ``value`` on Site x Year (statsmodels, type II).
+
+    ``interaction`` None: the Site x Year term is fitted when every site was surveyed in
+    every year (else it cannot be estimated, and the additive model ``Site + Year`` is
+    fitted); the model used is in ``result.attrs["model"]``."""
     import statsmodels.api as sm
     from statsmodels.formula.api import ols
 
     df = table[[value, site, year]].rename(columns={value: "y", site: "site", year: "year"})
-    model = ols("y ~ C(site) * C(year)", data=df).fit()
-    return sm.stats.anova_lm(model, typ=2)
+    if interaction is None:
+        cells = df.groupby(["site", "year"]).size()
+        interaction = len(cells) == df["site"].nunique() * df["year"].nunique()
+    formula = "y ~ C(site) * C(year)" if interaction else "y ~ C(site) + C(year)"
+    model = ols(formula, data=df).fit()
+    out = sm.stats.anova_lm(model, typ=2)
+    out.attrs["model"] = formula
+    return out
 
 
 def presence_vs_random(

@@ -1,10 +1,11 @@
 """A finished run folder (``reefcensus run``) as the catalogue's tables, in the survey's CRS.
 
 What is read: ``run.json`` (config, versions, seed, every stage's fingerprint),
-``footprints.parquet``, ``detections.parquet`` + ``localised.parquet``,
-``individuals.parquet``, ``quadrats.gpkg``, ``densities.csv``, ``complexity.tif`` (each
-band's mean in each quadrat) and ``cover_quadrats.csv`` where the run has them, and the
-survey's ``survey.toml`` for its site, date and rasters where it can still be found.
+``footprints.parquet`` (cast from the survey where the run has none),
+``detections.parquet`` + ``localised.parquet``, ``individuals.parquet``, ``quadrats.gpkg``,
+``densities.csv``, ``complexity.tif`` (each band's mean in each quadrat) and
+``cover_quadrats.csv`` where the run has them, and the survey's ``survey.toml`` for its
+site, date and rasters where it can still be found.
 """
 
 from __future__ import annotations
@@ -201,6 +202,12 @@ def read_run(
         return pd.read_parquet(p) if p.exists() else pd.DataFrame()
 
     foot = parquet("footprints.parquet")
+    if foot.empty and toml is not None and toml.is_file():
+        # footprints are cast by the bayes aggregation only; else cast them here
+        from reefcensus.localise.footprints import image_footprints
+        from reefcensus.survey import load_survey
+
+        foot = image_footprints(load_survey(toml))
     det = parquet("detections.parquet")
     loc = parquet("localised.parquet")
     ind = parquet("individuals.parquet")
@@ -311,8 +318,13 @@ def read_run(
         dens["density_per_m2"] = dens["density_per_m2"].fillna(
             dens["count"] / dens["quadrat_id"].map(area)
         )
-        dens["manual_count"] = dens["manual_count"].fillna(0).astype(int)
-        dens["manual_density_per_m2"] = dens["manual_density_per_m2"].fillna(0.0)
+        # a label the manual file has is counted (0 where absent); other labels were not
+        counted = dens["label"].isin(set(m["label"]))
+        dens.loc[counted, "manual_count"] = dens.loc[counted, "manual_count"].fillna(0)
+        dens.loc[counted, "manual_density_per_m2"] = dens.loc[
+            counted, "manual_density_per_m2"
+        ].fillna(0.0)
+        dens["manual_count"] = dens["manual_count"].astype("Int64")
     tables["densities"] = dens
     tables["complexity"] = _complexity(run, quadrats)
 

@@ -315,12 +315,14 @@ def write_darwin_core_archive(
     title: str,
     abstract: str,
     creator: str = "reefcensus",
+    package_id: str | None = None,
 ) -> Path:
     """A Darwin Core Archive (zip): ``meta.xml``, ``eml.xml``, ``event.txt`` (core) and
-    ``occurrence.txt`` (extension, linked by ``eventID``), tab-separated UTF-8."""
+    ``occurrence.txt`` (extension, linked by ``eventID``), tab-separated UTF-8.  The EML's
+    ``packageId`` is ``package_id`` (default: the first event's id, for one survey)."""
     from reefcensus.report.writers import atomic_path
 
-    survey_id = str(events["eventID"].iloc[0])
+    survey_id = package_id or str(events["eventID"].iloc[0])
     with atomic_path(path) as tmp, zipfile.ZipFile(tmp, "w", zipfile.ZIP_DEFLATED) as z:
         z.writestr("meta.xml", _meta_xml(list(events.columns), list(occurrences.columns)))
         z.writestr("eml.xml", _eml_xml(survey_id, title, abstract, creator))

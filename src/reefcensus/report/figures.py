@@ -371,17 +371,32 @@ def plot_cover_overlay(
     return save_figure(fig, path)
 
 
-def plot_trend(summary, site: str, year: str, path: Path) -> Path:
+def plot_trend(summary, site: str, year: str, path: Path, *, interval: bool = False) -> Path:
+    """Thesis Fig. 4.8: the mean per site over the years, bars +/- 1 SE (``mean, se``) or,
+    with ``interval``, the interval ``low .. high`` (where it is NaN, no bar)."""
     plt = pyplot()
 
     fig, ax = plt.subplots(figsize=(6, 4), dpi=110)
+    years = sorted(summary[year].unique())
     for name, g in summary.groupby(site):
         g = g.sort_values(year)
+        if interval:
+            err = np.nan_to_num(
+                np.vstack([g["mean"] - g["low"], g["high"] - g["mean"]]).astype(float)
+            )
+        else:
+            err = g["se"].to_numpy(float)
         ax.errorbar(
-            g[year].astype(str), g["mean"], yerr=g["se"], capsize=3, marker="o", label=str(name)
+            [years.index(v) for v in g[year]],
+            g["mean"],
+            yerr=err,
+            capsize=3,
+            marker="o",
+            label=str(name),
         )
+    ax.set_xticks(range(len(years)), [str(v) for v in years])
     ax.set_xlabel(year)
-    ax.set_ylabel("mean (+/- 1 SE)")
+    ax.set_ylabel("mean (95 % interval)" if interval else "mean (+/- 1 SE)")
     ax.legend(title=site)
     return save_figure(fig, path)
 

@@ -1,0 +1,486 @@
+"""The catalogue of many surveys, against both back ends with the same tests: a GeoPackage file
+and a real PostgreSQL + PostGIS server (a throw-away cluster, see ``postgres_url`` in
+conftest.py).  Three simulated surveys of two sites in two years, run once per session."""
+
+from __future__ import annotations
+
+import json
+import os
+import shutil
+import signal
+import subprocess
+import sys
+from contextlib import contextmanager
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+import shapely
+
+from reefcensus.catalogue import Catalogue, CatalogueError
+from reefcensus.errors import InputError
+
+# format-valid WoRMS LSIDs for the tests only (not the real AphiaIDs of these species)
+TAXA = {
+    "urchin": {
+        "scientificName": "Centrostephanus rodgersii",
+        "scientificNameID": "urn:lsid:marinespecies.org:taxname:1000001",
+    },
+    "lobster": {
+        "scientificName": "Jasus edwardsii",
+        "scientificNameID": "urn:lsid:marinespecies.org:taxname:1000002",
+    },
+}
+#: (site, year, seed, urchin density m^-2): two sites, two years, three surveys
+SURVEYS = [("North Point", 2023, 1, 0.8), ("North Point", 2024, 2, 2.0), ("Kelp Bay", 2023, 3, 1.4)]
+
+
+@pytest.fixture(scope="session")
+def runs(tmp_path_factory) -> list[dict]:
+    """Three tiny simulated surveys, each through ``reefcensus run``, with the true urchins as
+    the 'manual' counts; the first names its site and date in survey.toml."""
+    from reefcensus.pipeline.run import PipelineConfig, run_pipeline
+    from reefcensus.simulate.world import simulate_world
+
+    out = []
+    root = tmp_path_factory.mktemp("catalogue-runs")
+    for k, (site, year, seed, density) in enumerate(SURVEYS):
+        world = simulate_world(
+            root / f"world{k}",
+            "tiny",
+            seed=seed,
+            show_progress=False,
+            urchin_density_per_m2=density,
+        )
+        toml = Path(world["outputs"]["survey"])
+        if k == 0:
+            text = toml.read_text().replace(
+                "[survey]\n", f'[survey]\nsite = "{site}"\ndate = {year}-11-14\n', 1
+            )
+            toml.write_text(text)
+        cfg = PipelineConfig.model_validate(
+            {
+                "detections": {"path": str(toml.parent / "truth" / "boxes_coco.json")},
+                "aggregate": {"default": "stationary"},
+                "quadrats": {"grid_m": 1.0},
+                "complexity": {"sizes_m": [0.5], "step_m": 0.1},
+                "sdm": None,
+                "export": {"taxa": TAXA},
+            }
+        )
+        run_dir = root / f"run{k}"
+        run_pipeline(toml, run_dir, cfg, show_progress=False)
+        tracks = pd.read_csv(toml.parent / "truth" / "tracks.csv")
+        manual = tracks[(tracks["label"] == "urchin") & tracks["timestamp"].isna()]
+        manual_path = root / f"manual{k}.csv"
+        manual[["x", "y", "label"]].to_csv(manual_path, index=False)
+        out.append(
+            {
+                "dir": run_dir,
+                "toml": toml,
+                "site": site,
+                "year": year,
+                "manual": manual_path,
+                # the first survey's site and year come from its survey.toml
+                "args": {} if k == 0 else {"site": site, "year": year},
+            }
+        )
+    return out
+
+
+@contextmanager
+def _empty_catalogue(kind: str, folder: Path, request):
+    """A fresh, empty catalogue URL: a GeoPackage path, or a new database on the server."""
+    if kind == "geopackage":
+        yield str(folder / "catalogue.gpkg")
+        return
+    import psycopg
+    import sqlalchemy as sa
+
+    server = request.getfixturevalue("postgres_url")
+    name = f"reefcensus_test_{os.getpid()}_{abs(hash(request.node.nodeid)) % 10**8}"
+    admin = sa.make_url(server).set(drivername="postgresql")
+    dsn = admin.render_as_string(hide_password=False)
+    with psycopg.connect(dsn, autocommit=True) as conn:
+        conn.execute(f'DROP DATABASE IF EXISTS "{name}"')
+        conn.execute(f'CREATE DATABASE "{name}"')
+    try:
+        yield admin.set(database=name).render_as_string(hide_password=False)
+    finally:
+        with psycopg.connect(dsn, autocommit=True) as conn:
+            conn.execute(f'DROP DATABASE IF EXISTS "{name}" WITH (FORCE)')
+
+
+@pytest.fixture(params=["geopackage", "postgis"])
+def catalogue_url(request, tmp_path):
+    """An empty catalogue on each back end, for the tests that change it."""
+    with _empty_catalogue(request.param, tmp_path, request) as url:
+        yield url
+
+
+@pytest.fixture(scope="module", params=["geopackage", "postgis"])
+def filled(request, runs, tmp_path_factory):
+    """A catalogue on each back end holding the three surveys (with manual urchin counts),
+    shared by the tests that only read it: ``(url, [add results])``."""
+    with _empty_catalogue(request.param, tmp_path_factory.mktemp("filled"), request) as url:
+        with Catalogue.open(url) as cat:
+            added = add_all(cat, runs)
+        yield url, added
+
+
+def add_all(cat: Catalogue, runs: list[dict], *, manual: bool = True) -> list[dict]:
+    return [cat.add(r["dir"], manual=r["manual"] if manual else None, **r["args"]) for r in runs]
+
+
+def snapshot(cat: Catalogue) -> dict[str, list]:
+    """Every row of every table (geometries as WKB), for before/after comparisons."""
+    from reefcensus.catalogue.schema import TABLES
+
+    out = {}
+    for name, spec in TABLES.items():
+        df = cat.table(name)
+        if name == "surveys":
+            df = df.drop(columns="added_at")
+        if spec.geometry is not None:
+            wkb = shapely.to_wkb(df.geometry.values)
+            df = pd.DataFrame(df.drop(columns="geometry")).assign(geometry=wkb)
+        out[name] = df.astype(object).where(df.notna(), None).values.tolist()
+    return out
+
+
+def hand_table(runs: list[dict]) -> pd.DataFrame:
+    """The per-quadrat table assembled by hand from the runs' densities.csv files."""
+    parts = []
+    for r in runs:
+        d = pd.read_csv(r["dir"] / "densities.csv", dtype={"quadrat_id": str})
+        parts.append(d.assign(site=r["site"], year=r["year"]))
+    return pd.concat(parts, ignore_index=True)
+
+
+# --------------------------------------------------------------------------- adding, listing
+def test_three_surveys_of_two_sites_in_two_years_go_in(runs, filled):
+    from pyproj import CRS
+
+    from reefcensus.survey import load_survey
+    from reefcensus.survey.crs import world_to_lonlat
+
+    url, added = filled
+    with Catalogue.open(url) as cat:
+        assert [a["added"] for a in added] == [True, True, True]
+        listed = cat.surveys()
+        assert sorted(zip(listed["site"], listed["year"], strict=True)) == sorted(
+            (r["site"], r["year"]) for r in runs
+        )
+        first = listed[listed["survey_id"] == added[0]["survey_id"]].iloc[0]
+        assert first["date"] == "2023-11-14" and first["crs"] == "EPSG:32755"
+        for a, r in zip(added, runs, strict=True):
+            ind = pd.read_parquet(r["dir"] / "individuals.parquet")
+            assert a["rows"]["individuals"] == len(ind)
+            assert a["rows"]["detections"] == len(pd.read_parquet(r["dir"] / "detections.parquet"))
+            # image footprints (cast at the add: stationary runs cast none), each holding its
+            # vehicle's position (the camera looks down)
+            images = load_survey(r["toml"]).images
+            foot = cat.table("images", survey_id=a["survey_id"])
+            assert 0 < a["rows"]["images"] == len(foot) <= len(images)
+            f = foot.merge(images[["image_id", "x", "y"]], on="image_id")
+            lon, lat = world_to_lonlat(f["x"], f["y"], CRS.from_epsg(32755))
+            assert len(f) == len(foot) and shapely.contains_xy(f.geometry.values, lon, lat).all()
+            row = listed[listed["survey_id"] == a["survey_id"]].iloc[0]
+            assert row["individuals"] == ind["label"].value_counts().to_dict()
+            rec = json.loads((r["dir"] / "run.json").read_text())
+            (stored,) = [s for s in cat.survey_records() if s["survey_id"] == a["survey_id"]]
+            assert stored["config"] == rec["config"] and stored["seed"] == rec["seed"]
+            assert stored["versions"]["reefcensus"] == rec["versions"]["reefcensus"]
+            assert stored["fingerprints"] == {k: v["fingerprint"] for k, v in rec["stages"].items()}
+        # geometry in the catalogue's CRS (WGS84), the survey's coordinates kept
+        ind = cat.table("individuals")
+        assert ind.crs.to_epsg() == 4326
+        lon, lat = world_to_lonlat(ind["x"], ind["y"], CRS.from_epsg(32755))
+        assert np.allclose(ind.geometry.x, lon, atol=1e-9)
+        assert np.allclose(ind.geometry.y, lat, atol=1e-9)
+
+
+def test_densities_and_the_anova_equal_those_of_the_hand_assembled_table(runs, filled):
+    from reefcensus.analyse.quadrats import anova_site_year, compare_counts, mean_se
+    from reefcensus.catalogue.analysis import catalogue_stats
+
+    hand = hand_table(runs)
+    with Catalogue.open(filled[0]) as cat:
+        table = cat.quadrat_table()
+        summary = cat.density_summary()
+        stats = catalogue_stats(cat)
+    assert len(table) == len(hand)
+    for label in ("urchin", "lobster"):
+        h = hand[hand["label"] == label]
+        expect = anova_site_year(h, "density_per_m2", "site", "year")
+        # one site x year cell was not surveyed: the additive model
+        assert expect.attrs["model"] == "y ~ C(site) + C(year)"
+        got = pd.DataFrame(stats["labels"][label]["anova"]).set_index("term")
+        assert stats["labels"][label]["anova_model"] == expect.attrs["model"]
+        for col in ("sum_sq", "df", "F", "PR(>F)"):
+            np.testing.assert_allclose(
+                got[col].to_numpy(float), expect[col].to_numpy(float), rtol=1e-12, equal_nan=True
+            )
+        ms = mean_se(h, "density_per_m2", ["site", "year"])
+        s = summary[summary["label"] == label].merge(ms, on=["site", "year"])
+        assert len(s) == 3
+        np.testing.assert_allclose(s["mean_x"], s["mean_y"], rtol=1e-12)
+        np.testing.assert_allclose(s["se_x"], s["se_y"], rtol=1e-12)
+        assert (s["low"] < s["mean_x"]).all() and (s["mean_x"] < s["high"]).all()
+    # the urchins the simulator placed more densely are denser in the catalogue
+    u = summary[summary["label"] == "urchin"].set_index(["site", "year"])["mean"]
+    assert u[("North Point", 2024)] > u[("North Point", 2023)]
+    # automated vs manual: the run's individuals against the true urchins per quadrat
+    manual = []
+    for r in runs:
+        import geopandas as gpd
+
+        from reefcensus.analyse.quadrats import count_in_quadrats
+
+        q = gpd.read_file(r["dir"] / "quadrats.gpkg", layer="quadrats")
+        manual.append(count_in_quadrats(q, pd.read_csv(r["manual"]))["count"])
+    auto = hand[hand["label"] == "urchin"]["count"].to_numpy(float)
+    expect = compare_counts(auto, np.concatenate(manual).astype(float))
+    got = stats["labels"]["urchin"]["automated_vs_manual"]
+    assert got["n"] == expect["n"] == len(auto)
+    assert got["t"] == pytest.approx(expect["t"], rel=1e-9)
+    assert "automated_vs_manual" not in stats["labels"]["lobster"]  # no manual lobsters
+
+
+def test_adding_a_run_twice_changes_nothing(runs, catalogue_url):
+    with Catalogue.open(catalogue_url) as cat:
+        first = add_all(cat, runs[:2])
+        before = snapshot(cat)
+        again = cat.add(runs[1]["dir"], manual=runs[1]["manual"], **runs[1]["args"])
+        assert again["added"] is False and again["survey_id"] == first[1]["survey_id"]
+        assert snapshot(cat) == before
+        with pytest.raises(CatalogueError, match=r"already survey .* remove it first"):
+            cat.add(runs[1]["dir"], site="Elsewhere", year=2024)
+        assert snapshot(cat) == before
+    with Catalogue.open(catalogue_url) as cat:  # and across sessions
+        assert cat.add(runs[0]["dir"], manual=runs[0]["manual"])["added"] is False
+        assert snapshot(cat) == before
+
+
+_ADD = """
+import sys
+from reefcensus.catalogue import Catalogue
+cat = Catalogue.open(sys.argv[1])
+cat.add(sys.argv[2], site=sys.argv[3], year=int(sys.argv[4]), show_progress=True)
+print("committed", flush=True)
+"""
+
+
+def test_an_add_killed_halfway_leaves_the_catalogue_as_before(runs, catalogue_url):
+    with Catalogue.open(catalogue_url) as cat:
+        add_all(cat, runs[:2])
+        before = snapshot(cat)
+    r = runs[2]
+    env = {**os.environ, "REEFCENSUS_CATALOGUE_TABLE_DELAY_S": "30", "COLUMNS": "200"}
+    cmd = [sys.executable, "-c", _ADD, catalogue_url, str(r["dir"]), r["site"], str(r["year"])]
+    proc = subprocess.Popen(cmd, env=env, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        seen = []
+        assert proc.stderr is not None
+        # the survey row and its images are written, in the transaction, and the add waits
+        # before the detections: killed there
+        for line in proc.stderr:
+            seen.append(line)
+            if "images:" in line:
+                break
+        assert seen and "images:" in seen[-1], seen
+        os.kill(proc.pid, signal.SIGKILL)
+    finally:
+        proc.kill()
+        proc.communicate(timeout=30)
+    assert proc.returncode == -signal.SIGKILL
+    with Catalogue.open(catalogue_url) as cat:
+        assert snapshot(cat) == before
+        done = cat.add(r["dir"], **r["args"])  # nothing is left locked or half-written
+        assert done["added"] is True and len(cat.surveys()) == 3
+
+
+def test_remove_takes_a_survey_and_all_its_rows(runs, catalogue_url):
+    with Catalogue.open(catalogue_url) as cat:
+        add_all(cat, runs[:1])
+        alone = snapshot(cat)
+        second = cat.add(runs[1]["dir"], manual=runs[1]["manual"], **runs[1]["args"])
+        out = cat.remove(second["fingerprint"][:10])
+        assert out["survey_id"] == second["survey_id"]
+        assert out["rows"]["individuals"] == second["rows"]["individuals"]
+        assert snapshot(cat) == alone
+        with pytest.raises(CatalogueError, match="no survey 999"):
+            cat.remove(999)
+
+
+# --------------------------------------------------------------------------- queries
+def test_individuals_inside_a_polygon_and_detections_by_verification(runs, filled):
+    from pyproj import CRS
+
+    url, added = filled
+    with Catalogue.open(url) as cat:
+        # a polygon over part of the plots, in the surveys' UTM zone
+        ind0 = pd.read_parquet(runs[0]["dir"] / "individuals.parquet")
+        x0, y0 = ind0["x"].min(), ind0["y"].min()
+        poly = shapely.Polygon([(x0, y0), (x0 + 3, y0), (x0 + 1, y0 + 2.5), (x0, y0 + 2)])
+        got = cat.individuals_within(poly, crs=CRS.from_epsg(32755))
+        expect = set()
+        for a, r in zip(added, runs, strict=True):
+            ind = pd.read_parquet(r["dir"] / "individuals.parquet")
+            inside = shapely.contains_xy(poly, ind["x"], ind["y"])
+            expect |= {(a["survey_id"], int(i)) for i in ind.loc[inside, "individual_id"]}
+        assert 0 < len(expect) < sum(a["rows"]["individuals"] for a in added)
+        assert set(zip(got["survey_id"], got["individual_id"], strict=True)) == expect
+        assert set(got["site"]) <= {"North Point", "Kelp Bay"}
+        urchins = cat.individuals_within(poly, crs="EPSG:32755", label="urchin")
+        assert set(urchins["label"]) == {"urchin"} and len(urchins) <= len(got)
+        by = cat.detections_by_verification()
+        assert set(by["verification"]) == {"unverified"}  # the runs' detections are not reviewed
+        for a, r in zip(added, runs, strict=True):
+            det = pd.read_parquet(r["dir"] / "detections.parquet")
+            n = by[by["survey_id"] == a["survey_id"]].set_index("label")["n"]
+            assert n.to_dict() == det["label"].value_counts().to_dict()
+        assert cat.detections_by_verification("verified").empty
+
+
+def test_verification_status_comes_from_the_review_marks():
+    from reefcensus.catalogue.runs import _verification
+
+    det = pd.DataFrame({"verified": [True, False, None, True]})
+    assert _verification(det).tolist() == ["verified", "rejected", "unverified", "verified"]
+    det = pd.DataFrame({"verdict": ["false", "true", None]})
+    assert _verification(det).tolist() == ["rejected", "verified", "unverified"]
+
+
+# --------------------------------------------------------------------------- QGIS / GDAL
+def test_layers_are_readable_by_gdal(filled):
+    import pyogrio
+
+    catalogue_url = filled[0]
+    with Catalogue.open(catalogue_url) as cat:
+        counts = {n: len(cat.table(n)) for n in ("surveys", "images", "individuals", "quadrats")}
+        ind = cat.table("individuals")
+    if not catalogue_url.startswith("postgresql"):
+        layers = dict(pyogrio.list_layers(catalogue_url))
+        assert layers["individuals"] == "Point" and layers["surveys"] == "Polygon"
+        assert layers["densities"] is None  # an attribute table
+        for name, n in counts.items():
+            df = pyogrio.read_dataframe(catalogue_url, layer=name)
+            assert len(df) == n and df.crs.to_epsg() == 4326, name
+            info = pyogrio.read_info(catalogue_url, layer=name)
+            assert info["capabilities"]["fast_spatial_filter"], name  # the R*Tree index
+        x0, y0, x1, y1 = ind.total_bounds
+        half = (x0, y0, (x0 + x1) / 2, y1)
+        sub = pyogrio.read_dataframe(catalogue_url, layer="individuals", bbox=half)
+        expect = ind.cx[half[0] : half[2], half[1] : half[3]]
+        assert 0 < len(sub) == len(expect) < len(ind)
+        return
+    import sqlalchemy as sa
+
+    u = sa.make_url(catalogue_url)
+    pg = f"PG:host={u.host} port={u.port} dbname={u.database} user={u.username}"
+    if shutil.which("ogrinfo") is None:
+        if "PostgreSQL" not in pyogrio.list_drivers():
+            pytest.skip("neither ogrinfo nor a GDAL with the PostgreSQL driver to check with")
+        for name, n in counts.items():
+            assert len(pyogrio.read_dataframe(pg, layer=name)) == n
+        return
+    for name, n in counts.items():
+        out = subprocess.run(
+            ["ogrinfo", "-ro", "-so", pg, name], capture_output=True, text=True, check=True
+        ).stdout
+        assert f"Feature Count: {n}" in out, out
+        assert 'ID["EPSG",4326]' in out and "Geometry Column = geom" in out, out
+
+
+# --------------------------------------------------------------------------- outputs
+def test_darwin_core_archive_of_the_catalogue_reads_back_with_every_occurrence(
+    runs, filled, tmp_path
+):
+    DwCAReader = pytest.importorskip("dwca.read").DwCAReader
+    from reefcensus.catalogue.darwin_core import export_darwin_core
+    from reefcensus.report.darwin_core import OBIS_REQUIRED
+
+    DWC = "http://rs.tdwg.org/dwc/terms/"
+    url, added = filled
+    with Catalogue.open(url) as cat:
+        result = export_darwin_core(cat, tmp_path / "dwca.zip", navigation_accuracy_m=0.25)
+    n_ind = sum(a["rows"]["individuals"] for a in added)
+    assert result["events"] == 3 and result["occurrences"] == n_ind
+    with DwCAReader(str(tmp_path / "dwca.zip")) as arch:
+        assert arch.descriptor.core.type == DWC + "Event"
+        events = list(arch)
+        assert arch.metadata is not None
+        occ = {e.id: [o.data for o in e.extensions] for e in events}
+        data = {e.id: e.data for e in events}
+    assert len(events) == 3 and sum(len(v) for v in occ.values()) == n_ind
+    sites = sorted(d[DWC + "locality"] for d in data.values())
+    assert sites == sorted(r["site"] for r in runs)
+    for eid, rows in occ.items():
+        ev = data[eid]
+        assert ev[DWC + "samplingProtocol"] and "images" in ev[DWC + "samplingEffort"]
+        assert float(ev[DWC + "sampleSizeValue"]) > 0
+        footprint = shapely.wkt.loads(ev[DWC + "footprintWKT"])
+        for row in rows:
+            for term in OBIS_REQUIRED:
+                assert row[DWC + term], term
+            assert row[DWC + "occurrenceID"].startswith(eid + ":individual:")
+            p = shapely.Point(
+                float(row[DWC + "decimalLongitude"]), float(row[DWC + "decimalLatitude"])
+            )
+            assert footprint.buffer(1e-5).contains(p)
+    ids = [r[DWC + "occurrenceID"] for rows in occ.values() for r in rows]
+    assert len(set(ids)) == len(ids)
+
+
+def test_stats_outputs_and_the_report_show_each_site_over_the_years(filled, tmp_path):
+    from reefcensus.catalogue.analysis import catalogue_stats, write_catalogue_report
+
+    with Catalogue.open(filled[0]) as cat:
+        stats = catalogue_stats(cat, label="urchin", output=tmp_path / "stats")
+        page = write_catalogue_report(cat, tmp_path / "report").read_text()
+    assert list(stats["labels"]) == ["urchin"]
+    assert (tmp_path / "stats" / "trend_urchin.png").read_bytes()[:4] == b"\x89PNG"
+    assert (tmp_path / "stats" / "anova_urchin.csv").exists()
+    summary = pd.read_csv(tmp_path / "stats" / "summary.csv")
+    assert len(summary) == 3 and set(summary["label"]) == {"urchin"}
+    for site in ("North Point", "Kelp Bay"):
+        assert site in page
+    for label in ("urchin", "lobster"):
+        assert f"series_{label}.png" in page
+        assert (tmp_path / "report" / f"series_{label}.png").read_bytes()[:4] == b"\x89PNG"
+    assert "95 % interval" in page
+
+
+# --------------------------------------------------------------------------- bad input
+def test_bad_catalogues_and_runs_are_refused_with_the_reason(runs, tmp_path, catalogue_url):
+    with pytest.raises(CatalogueError, match=r"expected a GeoPackage path ending in \.gpkg"):
+        Catalogue.open(tmp_path / "catalogue.txt")
+    with pytest.raises(
+        CatalogueError, match=r"cannot connect to postgresql://nobody@127\.0\.0\.1:1/x"
+    ):
+        Catalogue.open("postgresql://nobody@127.0.0.1:1/x").surveys()
+    with Catalogue.open(catalogue_url) as cat:
+        with pytest.raises(InputError, match=r"run\.json: file not found"):
+            cat.add(tmp_path)
+        with pytest.raises(InputError, match="no site"):
+            cat.add(runs[1]["dir"])  # its survey.toml names no site
+        bad = tmp_path / "manual.csv"
+        bad.write_text("x,y,label\n1.0,oops,urchin\n")
+        with pytest.raises(InputError, match=r"manual\.csv, line 2, field 'x/y'"):
+            cat.add(runs[1]["dir"], site="A", year=2024, manual=bad)
+        assert cat.surveys().empty
+    with pytest.raises(CatalogueError, match="is in EPSG:4326, not EPSG:32755"):
+        Catalogue.open(catalogue_url, crs="EPSG:32755")
+
+
+def test_a_catalogue_in_a_projected_crs(runs, tmp_path):
+    url = str(tmp_path / "utm.gpkg")
+    with Catalogue.open(url, crs="EPSG:32755") as cat:
+        cat.add(runs[2]["dir"], **runs[2]["args"])
+        ind = cat.table("individuals")
+    assert ind.crs.to_epsg() == 32755
+    np.testing.assert_allclose(ind.geometry.x, ind["x"], atol=1e-6)
+    with Catalogue.open(url) as cat:  # it keeps its CRS
+        assert cat.crs.to_epsg() == 32755
