@@ -16,7 +16,7 @@ from pyproj import CRS, Transformer
 from typer.testing import CliRunner
 
 from reefcensus.cli import app, main
-from reefcensus.cli_common import json_safe
+from reefcensus.cli.common import json_safe
 from reefcensus.errors import InputError
 from reefcensus.frames import rotation_enu_from_ecef
 from reefcensus.survey import read_annotations, read_calibration, read_mesh, read_navigation

@@ -30,12 +30,12 @@ class InputError(ReefcensusError, ValueError):
         self.field = field
         self.expected = expected
         self.reason = message
-        where = self.path or "<input>"
+        parts = [self.path] if self.path else []
         if line is not None:
-            where += f", line {line}"
+            parts.append(f"line {line}")
         if field is not None:
-            where += f", field '{field}'"
-        text = f"{where}: {message}"
+            parts.append(f"field '{field}'" if self.path else f"'{field}'")
+        text = f"{', '.join(parts)}: {message}" if parts else message
         if expected is not None:
             text += f" (expected {expected})"
         super().__init__(text)

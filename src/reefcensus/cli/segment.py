@@ -7,7 +7,8 @@ from typing import Annotated, Any
 
 import typer
 
-from reefcensus.cli_common import JsonFlag, _emit, _fail
+from reefcensus.cli.app import app
+from reefcensus.cli.common import JsonFlag, _emit
 from reefcensus.errors import ReefcensusError
 
 segment_app = typer.Typer(
@@ -74,25 +75,22 @@ def train(
     from reefcensus.segment.evaluate import summarise, tile_scores
     from reefcensus.segment.train import SegmentConfig, train_segmenter
 
-    try:
-        m = _mask(mosaic, mask, polygons)
-        with TileReader(mosaic, dem, mask=m, dem_normalisation=dem_normalisation) as reader:
-            tiles, counts = reader.tiles(tile_size)
-        split = spatial_split(tiles, block_px=block_tiles * tile_size, seed=seed)
-        cfg = SegmentConfig(
-            model=model,
-            features=_features(features),
-            epochs=epochs,
-            dem_normalisation=dem_normalisation,
-            bce_weight=bce_weight,
-            seed=seed,
-            device=device,
-        )
-        seg = train_segmenter(split["train"], split["val"], cfg)
-        seg.save(output)
-        test = summarise(tile_scores(seg, split["test"])) if split["test"] else {}
-    except ERRORS as exc:
-        _fail(exc)
+    m = _mask(mosaic, mask, polygons)
+    with TileReader(mosaic, dem, mask=m, dem_normalisation=dem_normalisation) as reader:
+        tiles, counts = reader.tiles(tile_size)
+    split = spatial_split(tiles, block_px=block_tiles * tile_size, seed=seed)
+    cfg = SegmentConfig(
+        model=model,
+        features=_features(features),
+        epochs=epochs,
+        dem_normalisation=dem_normalisation,
+        bce_weight=bce_weight,
+        seed=seed,
+        device=device,
+    )
+    seg = train_segmenter(split["train"], split["val"], cfg)
+    seg.save(output)
+    test = summarise(tile_scores(seg, split["test"])) if split["test"] else {}
     result: dict[str, Any] = {
         "model": model,
         "checkpoint": str(output),
@@ -130,34 +128,31 @@ def predict(
     """Cover rasters for a whole mosaic (probability and mask GeoTIFFs on its grid)."""
     from reefcensus.segment.predict import segment_mosaic
 
-    try:
-        result = segment_mosaic(
-            checkpoint,
-            mosaic,
-            dem,
-            output,
-            tile_size=tile_size,
-            overlap_px=tile_size // 4 if overlap is None else overlap,
-            device=device,
+    result = segment_mosaic(
+        checkpoint,
+        mosaic,
+        dem,
+        output,
+        tile_size=tile_size,
+        overlap_px=tile_size // 4 if overlap is None else overlap,
+        device=device,
+    )
+    if quadrat_m is not None:
+        from reefcensus.analyse.quadrats import grid_quadrats, valid_area
+        from reefcensus.segment.predict import cover_in_quadrats
+
+        valid = valid_area(mosaic)
+        q, _ = grid_quadrats(valid.bounds, quadrat_m, valid)
+        cov = cover_in_quadrats(output / "cover_mask.tif", q)
+        cov.to_csv(output / "cover_quadrats.csv", index=False)
+        result["quadrats"] = len(cov)
+        result["quadrat_cover_mean"] = float(cov["cover"].mean())
+    if plot:
+        from reefcensus.report.figures import plot_cover_overlay
+
+        result["overlay"] = str(
+            plot_cover_overlay(mosaic, output / "cover_mask.tif", output / "overlay.png")
         )
-        if quadrat_m is not None:
-            from reefcensus.analyse.quadrats import grid_quadrats, valid_area
-            from reefcensus.segment.predict import cover_in_quadrats
-
-            valid = valid_area(mosaic)
-            q, _ = grid_quadrats(valid.bounds, quadrat_m, valid)
-            cov = cover_in_quadrats(output / "cover_mask.tif", q)
-            cov.to_csv(output / "cover_quadrats.csv", index=False)
-            result["quadrats"] = len(cov)
-            result["quadrat_cover_mean"] = float(cov["cover"].mean())
-        if plot:
-            from reefcensus.report.figures import plot_cover_overlay
-
-            result["overlay"] = str(
-                plot_cover_overlay(mosaic, output / "cover_mask.tif", output / "overlay.png")
-            )
-    except ERRORS as exc:
-        _fail(exc)
     lines = [f"cover {100 * result['cover']:.1f} % of the surveyed area -> {output}"]
     if "quadrats" in result:
         lines.append(
@@ -185,21 +180,18 @@ def evaluate(
     from reefcensus.segment.evaluate import summarise, tile_scores
     from reefcensus.segment.train import Segmenter
 
-    try:
-        seg = Segmenter.load(checkpoint)
-        m = _mask(mosaic, mask, polygons)
-        with TileReader(mosaic, dem, mask=m, dem_normalisation=seg.config.dem_normalisation) as r:
-            tiles, _ = r.tiles(tile_size)
-        scores = tile_scores(seg, tiles).assign(model=seg.config.model)
-        result: dict[str, Any] = summarise(scores)
-        if output is not None:
-            scores.to_csv(output, index=False)
-        if plot is not None:
-            from reefcensus.report.figures import plot_iou_vs_cover
+    seg = Segmenter.load(checkpoint)
+    m = _mask(mosaic, mask, polygons)
+    with TileReader(mosaic, dem, mask=m, dem_normalisation=seg.config.dem_normalisation) as r:
+        tiles, _ = r.tiles(tile_size)
+    scores = tile_scores(seg, tiles).assign(model=seg.config.model)
+    result: dict[str, Any] = summarise(scores)
+    if output is not None:
+        scores.to_csv(output, index=False)
+    if plot is not None:
+        from reefcensus.report.figures import plot_iou_vs_cover
 
-            result["plot"] = str(plot_iou_vs_cover(scores, plot))
-    except ERRORS as exc:
-        _fail(exc)
+        result["plot"] = str(plot_iou_vs_cover(scores, plot))
     _emit(
         result,
         as_json,
@@ -232,21 +224,18 @@ def compare(
     overall and below 6.5 % cover (where the thesis found the DEM helps)."""
     from reefcensus.segment.evaluate import compare_models
 
-    try:
-        r = compare_models(
-            mosaic,
-            dem,
-            _mask(mosaic, mask, polygons),
-            models=tuple(s.strip() for s in models.split(",")),
-            features=_features(features),
-            tile_size=tile_size,
-            block_tiles=block_tiles,
-            epochs=epochs,
-            seed=seed,
-            out_dir=output,
-        )
-    except ERRORS as exc:
-        _fail(exc)
+    r = compare_models(
+        mosaic,
+        dem,
+        _mask(mosaic, mask, polygons),
+        models=tuple(s.strip() for s in models.split(",")),
+        features=_features(features),
+        tile_size=tile_size,
+        block_tiles=block_tiles,
+        epochs=epochs,
+        seed=seed,
+        out_dir=output,
+    )
     table = r["table"]
     _emit(
         {"table": table.to_dict("records"), "split": r["split"], "figure": str(r["figure"])},
@@ -259,3 +248,6 @@ def compare(
             f"figure: {r['figure']}",
         ],
     )
+
+
+app.add_typer(segment_app, name="segment")

@@ -7,7 +7,8 @@ from typing import Annotated, Any
 
 import typer
 
-from reefcensus.cli_common import JsonFlag, _emit, _fail, _read_detections, err
+from reefcensus.cli.app import app
+from reefcensus.cli.common import JsonFlag, _about, _emit, _read_detections, err
 from reefcensus.errors import ReefcensusError
 
 detect_app = typer.Typer(
@@ -63,7 +64,7 @@ def _train(
     from reefcensus.detect.model import DetectorSpec, default_backbone, load_checkpoint
     from reefcensus.detect.train import TrainConfig, train_detector
 
-    try:
+    with _about():
         known = None
         if checkpoint is not None:
             _, spec0, _ = load_checkpoint(checkpoint, device="cpu")
@@ -111,8 +112,6 @@ def _train(
             config=cfg,
         )
         result.save(output, half=half)
-    except (ReefcensusError, ValueError, FileNotFoundError) as exc:
-        _fail(exc)
     summary: dict[str, Any] = {**result.summary(), "data": data, "checkpoint": str(output)}
     summary["history"] = result.history
     lines = [
@@ -228,9 +227,9 @@ def predict(
     from reefcensus.report.writers import write_coco, write_table
 
     if sum(x is not None for x in (images, survey, mosaic)) != 1:
-        _fail(ReefcensusError("give exactly one of --images, --survey and --mosaic"))
+        raise ReefcensusError("give exactly one of --images, --survey and --mosaic")
     summary: dict[str, Any] = {}
-    try:
+    with _about(checkpoint):
         crs = None
         if mosaic is not None:
             table, summary = predict_mosaic(
@@ -285,8 +284,6 @@ def predict(
             from reefcensus.report.figures import plot_detection_map
 
             summary["plot"] = str(plot_detection_map(mosaic, table, plot))
-    except (ReefcensusError, ValueError) as exc:
-        _fail(exc)
     counts = {str(k): int(v) for k, v in table["label"].value_counts().items()}
     summary.update(detections=len(table), per_label=counts, output=str(output))
     lines = [
@@ -325,7 +322,7 @@ def evaluate(
 
     result: dict[str, Any] = {}
     lines = []
-    try:
+    with _about(detections):
         det = _read_detections(detections)
         if truth is not None:
             tru = _read_detections(truth)
@@ -370,8 +367,6 @@ def evaluate(
         )
         if roc_plot is not None:
             result["roc_plot"] = str(plot_roc(roc, roc_plot))
-    except (ReefcensusError, ValueError) as exc:
-        _fail(exc)
     lines += [f"figure: {result[k]}" for k in ("pr_plot", "roc_plot") if k in result]
     _emit(result, as_json, lines)
 
@@ -393,7 +388,7 @@ def filter_temporal(
     from reefcensus.detect.predict import temporal_filter
     from reefcensus.report.writers import write_table
 
-    try:
+    with _about(localised):
         suffix = localised.suffix.lower()
         if suffix == ".parquet":
             table = pd.read_parquet(localised)
@@ -407,8 +402,6 @@ def filter_temporal(
         write_table(kept, output, None, layer="detections")
         rej_path = output.with_name(output.stem + "_rejected" + output.suffix)
         write_table(rejected, rej_path, None, layer="rejected")
-    except (ReefcensusError, ValueError, KeyError) as exc:
-        _fail(exc)
     result: dict[str, Any] = {"in": len(table), "kept": len(kept), "rejected": len(rejected)}
     result.update(output=str(output), rejected_output=str(rej_path))
     _emit(
@@ -441,3 +434,6 @@ def checkpoints(as_json: JsonFlag = False) -> None:
         as_json,
         [f"{n}: {', '.join(r['labels'])} ({r['backbone']}) {r['path']}" for n, r in result.items()],
     )
+
+
+app.add_typer(detect_app, name="detect")

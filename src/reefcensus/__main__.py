@@ -1,0 +1,5 @@
+"""``python -m reefcensus``: the command line."""
+
+from reefcensus.cli import main
+
+main()

@@ -1,0 +1,3 @@
+from reefcensus.cli import main
+
+main()

@@ -1,0 +1,96 @@
+"""``reefcensus localise | views``: detections onto the reef, and the images that see a point."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from reefcensus.cli.app import app
+from reefcensus.cli.common import JsonFlag, _emit, _read_detections
+from reefcensus.errors import ReefcensusError
+
+
+@app.command()
+def localise(
+    survey: Annotated[Path, typer.Argument(help="survey.toml")],
+    detections: Annotated[
+        Path,
+        typer.Argument(
+            help="detections (any annotation format, or Parquet of the detections table)"
+        ),
+    ],
+    output: Annotated[Path, typer.Option("-o", "--output", help=".gpkg, .parquet or .csv")] = Path(
+        "localised.gpkg"
+    ),
+    convention: Annotated[str, typer.Option(help="attitude convention")] = "zyx-body",
+    flat_seafloor: Annotated[
+        bool, typer.Option(help="ignore the mesh; use the plane at the vehicle's altitude")
+    ] = False,
+    workers: Annotated[int | None, typer.Option(help="run on a local dask cluster")] = None,
+    scheduler: Annotated[
+        str | None, typer.Option(help="address of a dask.distributed scheduler")
+    ] = None,
+    as_json: JsonFlag = False,
+) -> None:
+    """Place detections on the reef: mosaic pixels via the GeoTIFF, image pixels by ray casting."""
+    from reefcensus.localise import localise as run_localise
+    from reefcensus.report.writers import write_table
+    from reefcensus.survey import load_survey
+
+    s = load_survey(survey)
+    table = _read_detections(detections)
+    loc = run_localise(
+        table,
+        s,
+        convention=convention,
+        flat_seafloor=True if flat_seafloor else None,
+        workers=workers,
+        scheduler=scheduler,
+    )
+    write_table(loc, output, s.crs, layer="localised")
+    counts = loc["status"].value_counts().to_dict()
+    status = {k: int(counts.get(k, 0)) for k in ("hit", "miss", "no_pose", "outside")}
+    result = {
+        "detections": len(table),
+        "output": str(output),
+        "convention": convention,
+        "status": status,
+    }
+    _emit(
+        result,
+        as_json,
+        [
+            f"{len(table)} detections -> {output}: "
+            + ", ".join(f"{k} {v}" for k, v in status.items())
+        ],
+    )
+
+
+@app.command()
+def views(
+    survey: Annotated[Path, typer.Argument(help="survey.toml")],
+    point: Annotated[str, typer.Option("--point", help="world point X,Y,Z (survey CRS)")],
+    convention: Annotated[str, typer.Option(help="attitude convention")] = "zyx-body",
+    as_json: JsonFlag = False,
+) -> None:
+    """List the images that see a world point (unoccluded), with its pixel in each."""
+    from reefcensus.localise import make_raycaster, views_of_points
+    from reefcensus.survey import load_survey
+
+    try:
+        xyz = [float(v) for v in point.split(",")]
+        if len(xyz) != 3:
+            raise ValueError
+    except ValueError:
+        raise ReefcensusError(f"--point {point!r}: expected X,Y,Z (three numbers)") from None
+    s = load_survey(survey)
+    rc = make_raycaster(s.mesh) if s.mesh_path is not None else None
+    table = views_of_points([xyz], s.images, s.cameras, raycaster=rc, convention=convention)
+    rows = table.drop(columns="point_id").to_dict("records")
+    result = {"point": xyz, "views": len(rows), "images": rows}
+    lines = [f"{len(rows)} images see {xyz}"] + [
+        f"  {r['image_id']}: u {r['u']:.1f}, v {r['v']:.1f}, {r['distance_m']:.2f} m" for r in rows
+    ]
+    _emit(result, as_json, lines)

@@ -1,0 +1,189 @@
+"""``reefcensus run | export | demo``: the whole pipeline on a survey."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from reefcensus.cli.app import app
+from reefcensus.cli.common import JsonFlag, _emit, err
+from reefcensus.cli.survey import _survey_lines
+
+
+@app.command("run")
+def run_cmd(
+    survey: Annotated[Path, typer.Argument(help="survey.toml")],
+    output: Annotated[Path, typer.Option("-o", "--output", help="output folder")] = Path(
+        "reefcensus-run"
+    ),
+    config: Annotated[Path | None, typer.Option(help="pipeline.toml")] = None,
+    detections: Annotated[
+        Path | None, typer.Option(help="detections file (overrides the config)")
+    ] = None,
+    workers: Annotated[int | None, typer.Option(help="local dask workers for localisation")] = (
+        None
+    ),
+    scheduler: Annotated[str | None, typer.Option(help="dask.distributed scheduler address")] = (
+        None
+    ),
+    as_json: JsonFlag = False,
+) -> None:
+    """Run the pipeline on a survey (resumes an interrupted run in the same folder)."""
+    from reefcensus.pipeline.run import load_pipeline_config, run_pipeline
+
+    cfg, cfg_dir = load_pipeline_config(config)
+    if detections is not None:
+        cfg.detections.path = detections.resolve()
+    if workers is not None:
+        cfg.localise.workers = cfg.detections.workers = workers
+    if scheduler is not None:
+        cfg.localise.scheduler = cfg.detections.scheduler = scheduler
+    record = run_pipeline(survey, output, cfg, config_dir=cfg_dir)
+    lines = [f"report: {output / 'report.html'}"]
+    for label, s in record["summary"].items():
+        interval = (
+            f" (95 % {s['abundance_low_95']}-{s['abundance_high_95']})"
+            if "abundance_low_95" in s
+            else ""
+        )
+        lines.append(f"{label}: {s['abundance']} individuals by {s['method']}{interval}")
+    dens = record["stages"].get("quadrats", {}).get("density_mean", {})
+    lines += [f"{k}: mean density {v:.3f} m^-2" for k, v in dens.items()]
+    _emit(
+        {
+            "summary": record["summary"],
+            "stages": record["stages"],
+            "report": str(output / "report.html"),
+        },
+        as_json,
+        lines,
+    )
+
+
+@app.command("export")
+def export_cmd(
+    run_dir: Annotated[Path, typer.Argument(help="a finished run's folder")],
+    fmt: Annotated[str, typer.Option("--format", "-f", help="coco | viame | dwc")],
+    output: Annotated[Path, typer.Option("-o", "--output", help="file to write")],
+    config: Annotated[
+        Path | None,
+        typer.Option(help="pipeline.toml whose [export] section to use (default: the run's)"),
+    ] = None,
+    survey: Annotated[
+        Path | None, typer.Option(help="survey.toml (default: the one in run.json)")
+    ] = None,
+    as_json: JsonFlag = False,
+) -> None:
+    """Export a run's detections (COCO, VIAME CSV) or individuals (Darwin Core Archive)."""
+    from reefcensus.pipeline.export import export_run
+    from reefcensus.pipeline.run import ExportSection, load_pipeline_config
+
+    if config is not None:
+        options = load_pipeline_config(config)[0].export
+    else:
+        rec = run_dir / "run.json"
+        recorded = json.loads(rec.read_text()) if rec.exists() else {}
+        options = ExportSection.model_validate(recorded.get("config", {}).get("export", {}))
+    result = export_run(run_dir, fmt, output, survey=survey, options=options)
+    _emit(result, as_json, [f"{k}: {v}" for k, v in result.items()])
+
+
+@app.command()
+def demo(
+    out_dir: Annotated[Path, typer.Argument(help="folder for the demo survey and outputs")] = Path(
+        "demo-output"
+    ),
+    seed: Annotated[int, typer.Option(help="random seed of the synthetic survey")] = 0,
+    checkpoint: Annotated[str, typer.Option(help="detector checkpoint (file or name)")] = "demo",
+    score_threshold: Annotated[float, typer.Option(help="detector score threshold")] = 0.5,
+    as_json: JsonFlag = False,
+) -> None:
+    """Render the embedded synthetic survey and run the whole pipeline on it, with the
+    report: the bundled 'demo' detector finds urchins in the mosaic and lobsters in the raw
+    images; the report compares everything with the survey's truth."""
+    from reefcensus.pipeline.run import PipelineConfig, run_pipeline
+    from reefcensus.report.figures import write_frame_with_boxes, write_raster_preview
+    from reefcensus.simulate.world import simulate_world
+    from reefcensus.survey import load_survey, read_annotations
+
+    sim = simulate_world(out_dir / "survey", "demo", seed=seed)
+    toml = Path(sim["outputs"]["survey"])
+    err.print(f"demo survey rendered into {toml.parent}", highlight=False)
+    truth_boxes = toml.parent / "truth" / "boxes_coco.json"
+    survey = load_survey(toml)
+    result = survey.info()
+    cfg = PipelineConfig.model_validate(
+        {
+            "seed": seed,
+            "detections": {
+                "checkpoint": checkpoint,
+                "mosaic_labels": ["urchin"],
+                "image_labels": ["lobster"],
+                "score_threshold": score_threshold,
+            },
+            "aggregate": {"methods": {"urchin": "stationary", "lobster": "bayes"}},
+            "sdm": {"label": "urchin"},
+            "segment": {"checkpoint": "demo-kelp", "tile_size": 128, "overlap_px": 32},
+        }
+    )
+    record = run_pipeline(toml, out_dir / "run", cfg)
+    truth = read_annotations(truth_boxes).table
+    assert survey.mosaic_path is not None  # the demo always has one
+    import pandas as pd
+
+    detections = pd.read_parquet(out_dir / "run" / "detections.parquet")
+    in_images = detections[detections["source"] == "image"]
+    busiest = (in_images if len(in_images) else truth)["image_id"].value_counts().index[0]
+    frame = survey.images.set_index("image_id").loc[busiest, "path"]
+    figures = {
+        "overview": str(out_dir / "run" / "fig_overview.png"),
+        "mosaic": str(write_raster_preview(survey.mosaic_path, out_dir / "mosaic.png")),
+        "frame": str(
+            write_frame_with_boxes(
+                toml.parent / frame,
+                detections[detections["image_id"] == busiest],
+                out_dir / "frame_with_detections.png",
+            )
+        ),
+    }
+    status = record["stages"]["localise"]["status"]
+    result.update(
+        survey_toml=str(toml),
+        figures=figures,
+        truth_boxes=len(truth),
+        validation=record.get("validation"),
+        localised=status,
+        summary=record["summary"],
+        report=str(out_dir / "run" / "report.html"),
+    )
+    lines = [
+        f"reefcensus info {toml}",
+        "",
+        *_survey_lines(result),
+        "",
+        f"reefcensus run {toml} -o {out_dir / 'run'}  (detector: {checkpoint})",
+        *(
+            f"  {label}: {s['abundance']} individuals by {s['method']}"
+            + (
+                f" (95 % {s['abundance_low_95']}-{s['abundance_high_95']})"
+                if "abundance_low_95" in s
+                else ""
+            )
+            for label, s in record["summary"].items()
+        ),
+        *(
+            [
+                f"  detector vs truth: mAP@0.5 {v['map50']:.3f} "
+                f"({', '.join(f'{k} {a:.3f}' for k, a in v['per_class'].items())}), "
+                f"recall {v['recall']:.3f}"
+            ]
+            if (v := record.get("validation"))
+            else []
+        ),
+        f"report: {result['report']}",
+        *(f"figure: {p}" for p in figures.values()),
+    ]
+    _emit(result, as_json, lines)
