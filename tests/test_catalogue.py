@@ -484,3 +484,70 @@ def test_a_catalogue_in_a_projected_crs(runs, tmp_path):
     np.testing.assert_allclose(ind.geometry.x, ind["x"], atol=1e-6)
     with Catalogue.open(url) as cat:  # it keeps its CRS
         assert cat.crs.to_epsg() == 32755
+
+
+# --------------------------------------------------------------------------- command line
+def test_the_commands_add_list_query_stats_report_export_remove(runs, catalogue_url, tmp_path):
+    from typer.testing import CliRunner
+
+    from reefcensus.catalogue.analysis import catalogue_stats
+    from reefcensus.cli import app
+
+    runner = CliRunner()
+
+    def cli(*args):
+        r = runner.invoke(app, [str(a) for a in args])
+        return r.exit_code, r.stdout, r.stderr
+
+    c = ("--catalogue", catalogue_url)
+    for r in runs:
+        extra = [x for k, v in r["args"].items() for x in (f"--{k}", v)]
+        code, out, err = cli("catalogue", "add", r["dir"], *extra, "--manual", r["manual"], *c)
+        assert code == 0, err
+        assert "added" in out
+    code, out, _ = cli("catalogue", "add", runs[0]["dir"], *c, "--json")
+    assert code == 0 and json.loads(out)["added"] is False
+    code, out, _ = cli("catalogue", "list", *c, "--json")
+    surveys = json.loads(out)["surveys"]
+    assert code == 0 and len(surveys) == 3
+    assert {(s["site"], s["year"]) for s in surveys} == {(r["site"], r["year"]) for r in runs}
+    code, out, _ = cli("catalogue", "query", "densities", "--label", "urchin", *c, "--json")
+    rows = json.loads(out)["rows"]
+    assert code == 0 and len(rows) == 3 and all(r["low"] < r["mean"] < r["high"] for r in rows)
+    code, out, _ = cli("catalogue", "query", "detections", "--verification", "unverified", *c)
+    assert code == 0 and "unverified" in out
+    ind = pd.read_parquet(runs[2]["dir"] / "individuals.parquet")
+    box = shapely.box(*shapely.MultiPoint(ind[["x", "y"]].to_numpy()).bounds).buffer(0.01)
+    code, out, _ = cli(
+        "catalogue",
+        "query",
+        "individuals",
+        "--polygon",
+        box.wkt,
+        "--crs",
+        "EPSG:32755",
+        *c,
+        "--json",
+    )
+    assert code == 0 and len(json.loads(out)["rows"]) >= len(ind)
+    code, out, _ = cli("stats", "--catalogue", catalogue_url, "-o", tmp_path / "s", "--json")
+    assert code == 0
+    got = json.loads(out)
+    with Catalogue.open(catalogue_url) as cat:
+        expect = catalogue_stats(cat)
+    for label in ("urchin", "lobster"):
+        assert got["labels"][label]["anova"] == expect["labels"][label]["anova"]
+    assert (tmp_path / "s" / "trend_urchin.png").exists()
+    code, out, _ = cli("report", "--catalogue", catalogue_url, "-o", tmp_path / "r")
+    assert code == 0 and (tmp_path / "r" / "report.html").exists()
+    code, out, _ = cli("catalogue", "export", "-o", tmp_path / "dwca.zip", *c, "--json")
+    assert code == 0 and json.loads(out)["events"] == 3
+    sid = surveys[0]["survey_id"]
+    code, out, _ = cli("catalogue", "remove", sid, *c, "--json")
+    assert code == 0 and json.loads(out)["survey_id"] == sid
+    code, _, err = cli("catalogue", "remove", sid, *c)
+    assert code == 2 and f"no survey '{sid}'" in err
+    code, _, err = cli("catalogue", "list", "--catalogue", tmp_path / "none.gpkg")
+    assert code == 2 and "does not exist" in err and not (tmp_path / "none.gpkg").exists()
+    code, _, err = cli("stats")
+    assert code == 2 and "--catalogue" in err

@@ -70,7 +70,11 @@ class Catalogue:
     # ------------------------------------------------------------------ opening
     @classmethod
     def open(
-        cls, url: str | PathLike[str] = "catalogue.gpkg", *, crs: str | None = None
+        cls,
+        url: str | PathLike[str] = "catalogue.gpkg",
+        *,
+        crs: str | None = None,
+        create: bool = True,
     ) -> Catalogue:
         """Open a catalogue, creating it when it does not exist.
 
@@ -82,6 +86,8 @@ class Catalogue:
         crs : str, optional
             The catalogue's CRS (an EPSG code, e.g. ``EPSG:4326``) for a new catalogue;
             an existing one keeps its own (a different ``crs`` is an error).
+        create : bool
+            Create the catalogue when it does not exist (else that is an error).
         """
         backend = open_backend(url)
         if backend.exists():
@@ -100,6 +106,10 @@ class Catalogue:
                 )
             backend.bind(int(have.to_epsg() or 0))
             return cls(backend, have)
+        if not create:
+            raise CatalogueError(
+                f"catalogue {backend.url} does not exist (`reefcensus catalogue add` creates it)"
+            )
         target = CRS.from_user_input(crs or DEFAULT_CRS)
         epsg = target.to_epsg()
         if epsg is None:
@@ -432,9 +442,11 @@ class Catalogue:
         return out
 
 
-def open_catalogue(url: str | PathLike[str] = "catalogue.gpkg", *, crs: str | None = None):
+def open_catalogue(
+    url: str | PathLike[str] = "catalogue.gpkg", *, crs: str | None = None, create: bool = True
+) -> Catalogue:
     """:meth:`Catalogue.open`."""
-    return Catalogue.open(url, crs=crs)
+    return Catalogue.open(url, crs=crs, create=create)
 
 
 __all__ = ["DEFAULT_CRS", "Catalogue", "open_catalogue"]

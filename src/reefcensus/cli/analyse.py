@@ -488,7 +488,18 @@ def density(
 
 @app.command()
 def stats(
-    table: Annotated[Path, typer.Argument(help="per-quadrat table (.csv)")],
+    table: Annotated[
+        Path | None, typer.Argument(help="per-quadrat table (.csv); or give --catalogue")
+    ] = None,
+    catalogue: Annotated[
+        str | None,
+        typer.Option(
+            "--catalogue",
+            "-c",
+            help="analyse a catalogue's surveys (catalogue.gpkg or postgresql://...)",
+        ),
+    ] = None,
+    label: Annotated[str | None, typer.Option(help="with --catalogue: only this label")] = None,
     value: Annotated[str, typer.Option(help="column to analyse")] = "density_per_m2",
     site: Annotated[str | None, typer.Option(help="site column (ANOVA, summaries)")] = None,
     year: Annotated[str | None, typer.Option(help="year column (ANOVA, summaries)")] = None,
@@ -500,9 +511,16 @@ def stats(
     as_json: JsonFlag = False,
 ) -> None:
     """Mean and SE per site and year, automated vs manual (paired t-test), and a two-way
-    Site x Year ANOVA (thesis 4.5.3), with the trend plot (thesis Fig. 4.8)."""
+    Site x Year ANOVA (thesis 4.5.3), with the trend plot (thesis Fig. 4.8): of a per-quadrat
+    table, or of every survey in a catalogue (per label; manual counts where added)."""
     from reefcensus.analyse.quadrats import anova_site_year, compare_counts, mean_se
 
+    if (table is None) == (catalogue is None):
+        raise ReefcensusError("give a per-quadrat TABLE or --catalogue URL (one of them)")
+    if catalogue is not None:
+        _catalogue_stats(catalogue, label, value, output, as_json)
+        return
+    assert table is not None
     with _about(table):
         df = _read_table(table)
         result: dict[str, Any] = {}
@@ -532,6 +550,41 @@ def stats(
                 "nothing to do: give --site and --year, or --automated and --manual"
             )
     _emit(result, as_json, lines)
+
+
+def _catalogue_stats(
+    url: str, label: str | None, value: str, output: Path | None, as_json: bool
+) -> None:
+    from reefcensus.catalogue import Catalogue
+    from reefcensus.catalogue.analysis import catalogue_stats
+
+    with Catalogue.open(url, create=False) as cat:
+        result = catalogue_stats(cat, label=label, value=value, output=output)
+    lines = []
+    for lab, entry in result["labels"].items():
+        lines.append(f"{lab}: mean {value} per site and year (SE, quadrats)")
+        lines += [
+            f"  {r['site']} {r['year']}: {r['mean']:.4f} (SE {r['se']:.4f}, n {r['n']})"
+            if r["se"] is not None
+            else f"  {r['site']} {r['year']}: {r['mean']:.4f} (n {r['n']})"
+            for r in entry["summary"]
+        ]
+        if entry["anova"] is not None:
+            lines.append(f"  ANOVA {entry['anova_model']}:")
+            lines += [
+                f"    {a['term']}: F {a['F']:.3f}, p {a['PR(>F)']:.3g}"
+                for a in entry["anova"]
+                if a["F"] is not None
+            ]
+        else:
+            lines.append(f"  no ANOVA: {entry['anova_model']}")
+        c = entry.get("automated_vs_manual")
+        if c:
+            lines.append(
+                f"  automated vs manual: mean error {c['mean_error']:.3f}, paired t "
+                f"{c['t']:.3f}, p {c['p']:.3g} (n {c['n']})"
+            )
+    _emit({"catalogue": url, **result}, as_json, lines)
 
 
 @app.command("presence-vs-random")
