@@ -18,6 +18,7 @@ $(STAMP): pyproject.toml
 	touch $(STAMP)
 
 test: setup
+	@sh tools/install-postgis.sh || echo "PostGIS could not be installed: the PostGIS catalogue tests will be skipped"
 	$(PY) -m pytest -q
 
 demo: setup

@@ -1,19 +1,22 @@
 #!/bin/sh
-# Debian's PostGIS (PostgreSQL 15), SpatiaLite (the GeoPackage catalogue's SQL functions) and
-# GDAL's ogrinfo, for the catalogue tests against a real server (a throw-away cluster started
-# by tests/conftest.py).  Needs root and apt-get; where either is missing or the install fails,
-# the tests that need them are skipped with the reason.
+# Debian's PostgreSQL 15 + PostGIS and GDAL's ogrinfo, for the catalogue tests against a real
+# server (a throw-away cluster that tests/conftest.py starts and stops).  Needs root and
+# apt-get; where either is missing, or the install fails, the PostGIS tests are skipped with
+# the reason (the GeoPackage tests need neither).
 set -e
-have() {
-    [ -f /usr/share/postgresql/15/extension/postgis.control ] \
-        && ls /usr/lib/*/mod_spatialite.so >/dev/null 2>&1 \
-        && command -v ogrinfo >/dev/null 2>&1
-}
-have && exit 0
-if [ "$(id -u)" != 0 ] || ! command -v apt-get >/dev/null 2>&1; then
-    echo "PostGIS/SpatiaLite not installed (needs root and apt-get): catalogue tests will be skipped"
+POSTGIS=/usr/share/postgresql/15/extension/postgis.control
+if [ -f "$POSTGIS" ] && command -v ogrinfo >/dev/null 2>&1; then
     exit 0
 fi
+if [ "$(id -u)" != 0 ] || ! command -v apt-get >/dev/null 2>&1; then
+    echo "PostGIS not installed (needs root and apt-get): the PostGIS catalogue tests will be skipped"
+    exit 0
+fi
+export DEBIAN_FRONTEND=noninteractive
 apt-get update -qq >/dev/null
-DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends \
-    postgresql-15 postgresql-15-postgis-3 libsqlite3-mod-spatialite gdal-bin >/dev/null
+if [ ! -f "$POSTGIS" ]; then
+    apt-get install -y -qq --no-install-recommends postgresql-15 postgresql-15-postgis-3 >/dev/null
+fi
+# ogrinfo checks that GDAL (as QGIS) reads the PostGIS layers; optional
+apt-get install -y -qq --no-install-recommends gdal-bin >/dev/null \
+    || echo "gdal-bin not installed: the ogrinfo check of the PostGIS layers will use pyogrio or be skipped"

@@ -9,9 +9,11 @@ from pathlib import Path
 from typing import Annotated, Any
 
 import typer
+from rich.markup import escape
 
 from reefcensus.cli.app import app
-from reefcensus.cli.common import JsonFlag, _emit
+from reefcensus.cli.common import JsonFlag
+from reefcensus.cli.common import _emit as _emit_markup
 from reefcensus.errors import ReefcensusError
 
 catalogue_app = typer.Typer(
@@ -28,6 +30,12 @@ CatalogueOpt = Annotated[
         help="catalogue.gpkg (a GeoPackage file) or postgresql://user@host:port/database",
     ),
 ]
+
+
+def _emit(result: dict[str, Any], as_json: bool, lines: list[str]) -> None:
+    """:func:`reefcensus.cli.common._emit`, the lines taken literally (a ``[`` in a name or
+    a table is not rich markup)."""
+    _emit_markup(result, as_json, [escape(line) for line in lines])
 
 
 def _open(url: str, crs: str | None = None, *, create: bool = False):
@@ -63,7 +71,7 @@ def add(
 ) -> None:
     """Add a run as one survey, in one transaction (a run already there changes nothing)."""
     with _open(catalogue, crs, create=True) as cat:
-        result = cat.add(run_dir, site=site, year=year, manual=manual, show_progress=not as_json)
+        result = cat.add(run_dir, site=site, year=year, manual=manual)
     rows = ", ".join(f"{n} {k}" for k, n in result["rows"].items())
     line = (
         f"survey {result['survey_id']} ({result['site']}, {result['year']}) added: {rows}"
@@ -83,7 +91,7 @@ def list_cmd(catalogue: CatalogueOpt = "catalogue.gpkg", as_json: JsonFlag = Fal
     lines = [
         f"{r['survey_id']:>4}  {r['site']}  {r['year']}  {r['date']}  {r['name']}  "
         f"{', '.join(f'{k} {v}' for k, v in sorted(r['individuals'].items()))}  "
-        f"[{r['fingerprint'][:12]}]"
+        f"(fingerprint {r['fingerprint'][:12]})"
         for r in rows
     ] or [f"{catalogue}: no surveys"]
     _emit({"catalogue": catalogue, "surveys": rows}, as_json, lines)

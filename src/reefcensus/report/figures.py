@@ -378,8 +378,10 @@ def plot_trend(summary, site: str, year: str, path: Path, *, interval: bool = Fa
 
     fig, ax = plt.subplots(figsize=(6, 4), dpi=110)
     years = sorted(summary[year].unique())
-    for name, g in summary.groupby(site):
+    n_sites = summary[site].nunique()
+    for k, (name, g) in enumerate(summary.groupby(site)):
         g = g.sort_values(year)
+        dodge = 0.06 * (k - (n_sites - 1) / 2)  # sites side by side, their bars apart
         if interval:
             err = np.nan_to_num(
                 np.vstack([g["mean"] - g["low"], g["high"] - g["mean"]]).astype(float)
@@ -387,7 +389,7 @@ def plot_trend(summary, site: str, year: str, path: Path, *, interval: bool = Fa
         else:
             err = g["se"].to_numpy(float)
         ax.errorbar(
-            [years.index(v) for v in g[year]],
+            [years.index(v) + dodge for v in g[year]],
             g["mean"],
             yerr=err,
             capsize=3,
