@@ -473,6 +473,11 @@ def test_bad_catalogues_and_runs_are_refused_with_the_reason(runs, tmp_path, cat
         assert cat.surveys().empty
     with pytest.raises(CatalogueError, match="is in EPSG:4326, not EPSG:32755"):
         Catalogue.open(catalogue_url, crs="EPSG:32755")
+    other = runs[0]["dir"] / "quadrats.gpkg"  # a GeoPackage, but not a catalogue
+    before = other.read_bytes()
+    with pytest.raises(CatalogueError, match="is not a reefcensus catalogue"):
+        Catalogue.open(other)
+    assert other.read_bytes() == before
 
 
 def test_a_catalogue_in_a_projected_crs(runs, tmp_path):

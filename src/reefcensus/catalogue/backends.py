@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import struct
 from collections.abc import Callable
+from contextlib import AbstractContextManager
 from os import PathLike
 from pathlib import Path
 from typing import Any
@@ -73,6 +74,10 @@ class Backend:
         """A select of ``table`` keeping the rows whose geometry may intersect ``polygon``
         through the spatial index (exact where the back end can; the caller refines)."""
         raise NotImplementedError
+
+    def transaction(self) -> AbstractContextManager[sa.Connection]:
+        """A write transaction (committed at the end of the block, rolled back on an error)."""
+        return self.engine.begin()
 
     def dispose(self) -> None:
         self.engine.dispose()
@@ -151,9 +156,14 @@ class GeoPackageBackend(Backend):
 
         @sa.event.listens_for(self.engine, "begin")
         def _begin(conn) -> None:
-            # SQLAlchemy's recipe for real SQLite transactions; IMMEDIATE takes the write
-            # lock at once, so two adds never interleave
-            conn.exec_driver_sql("BEGIN IMMEDIATE")
+            # SQLAlchemy's recipe for real SQLite transactions; a write takes the write lock
+            # at once (IMMEDIATE), so two adds never interleave; a read takes none (a
+            # read-only file can be listed and queried)
+            write = conn.get_execution_options().get("reefcensus_write", False)
+            conn.exec_driver_sql("BEGIN IMMEDIATE" if write else "BEGIN")
+
+    def transaction(self) -> AbstractContextManager[sa.Connection]:
+        return self.engine.execution_options(reefcensus_write=True).begin()
 
     def exists(self) -> bool:
         return self.path.exists() and self.path.stat().st_size > 0
@@ -192,7 +202,7 @@ class GeoPackageBackend(Backend):
                 **options,
             )
         self.bind(srid)
-        with self.engine.begin() as conn:
+        with self.transaction() as conn:
             for spec in TABLES.values():
                 for col in spec.indexed:
                     _index(spec.name, col).create(conn, checkfirst=True)

@@ -69,6 +69,10 @@ def export_darwin_core(
     events, occurrences = [], []
     for rec in records:
         sid = rec["survey_id"]
+        if rec["t_first"] is None or pd.isna(rec["t_first"]):
+            raise CatalogueError(
+                f"catalogue {catalogue.url}: survey {sid} has no image times, so no eventDate"
+            )
         eid = event_id(rec["site"], rec["date"], rec["fingerprint"])
         crs = CRS.from_user_input(rec["crs"])
         recorded = dict(rec["config"].get("export", {}).get("taxa", {}))

@@ -118,7 +118,7 @@ class Catalogue:
                 "with an EPSG SRID)"
             )
         backend.create(epsg)
-        with backend.engine.begin() as conn:
+        with backend.transaction() as conn:
             info_t = backend.tables["info"]
             conn.execute(sa.delete(info_t))
             conn.execute(
@@ -198,30 +198,53 @@ class Catalogue:
         ``added`` is False when the run (its fingerprint) is already in the catalogue, and
         then nothing changed."""
         run: RunTables = read_run(run_dir, site=site, year=year, manual=manual)
+        try:
+            return self._add(run, run_dir, show_progress)
+        except sa.exc.IntegrityError:
+            # another add of the same run committed first (the unique fingerprint): it is
+            # there now, and this one changed nothing
+            with self.backend.engine.connect() as conn:
+                done = self._existing(conn, run, run_dir)
+            if done is None:
+                raise
+            return done
+
+    def _existing(
+        self, conn: sa.Connection, run: RunTables, run_dir: str | PathLike[str]
+    ) -> dict[str, Any] | None:
+        s = self.backend.tables["surveys"]
+        old = conn.execute(
+            sa.select(s.c.fid, s.c.site, s.c.year).where(
+                s.c.fingerprint == run.survey["fingerprint"]
+            )
+        ).first()
+        if old is None:
+            return None
+        if (old.site, old.year) != (run.survey["site"], run.survey["year"]):
+            raise CatalogueError(
+                f"{run_dir}: this run is already survey {old.fid} of the catalogue "
+                f"(site {old.site!r}, year {old.year}); remove it first to file it "
+                f"under site {run.survey['site']!r}, year {run.survey['year']}"
+            )
+        return {
+            "survey_id": int(old.fid),
+            "added": False,
+            "fingerprint": run.survey["fingerprint"],
+            "site": old.site,
+            "year": int(old.year),
+            "rows": {},
+        }
+
+    def _add(
+        self, run: RunTables, run_dir: str | PathLike[str], show_progress: bool
+    ) -> dict[str, Any]:
         fp = run.survey["fingerprint"]
         t = self.backend.tables
         delay = float(os.environ.get(_DELAY_ENV, "0") or 0)
-        with self.backend.engine.begin() as conn:
-            old = conn.execute(
-                sa.select(t["surveys"].c.fid, t["surveys"].c.site, t["surveys"].c.year).where(
-                    t["surveys"].c.fingerprint == fp
-                )
-            ).first()
-            if old is not None:
-                if (old.site, old.year) != (run.survey["site"], run.survey["year"]):
-                    raise CatalogueError(
-                        f"{run_dir}: this run is already survey {old.fid} of the catalogue "
-                        f"(site {old.site!r}, year {old.year}); remove it first to file it "
-                        f"under site {run.survey['site']!r}, year {run.survey['year']}"
-                    )
-                return {
-                    "survey_id": int(old.fid),
-                    "added": False,
-                    "fingerprint": fp,
-                    "site": old.site,
-                    "year": int(old.year),
-                    "rows": {},
-                }
+        with self.backend.transaction() as conn:
+            done = self._existing(conn, run, run_dir)
+            if done is not None:
+                return done
             row = {
                 **{k: _plain(v) for k, v in run.survey.items()},
                 "added_at": datetime.now(tz=UTC).isoformat(timespec="seconds"),
@@ -287,14 +310,14 @@ class Catalogue:
         if isinstance(key, int) or (isinstance(key, str) and key.isdigit()):
             cond = s.c.fid == int(key)
         else:
-            cond = sa.or_(s.c.fingerprint == key, s.c.fingerprint.startswith(str(key)))
+            cond = s.c.fingerprint.startswith(str(key), autoescape=True)
         return [int(r[0]) for r in conn.execute(sa.select(s.c.fid).where(cond))]
 
     def remove(self, key: int | str) -> dict[str, Any]:
         """Remove a survey (by its id or its fingerprint, or a unique prefix of it) and all its
         rows, in one transaction."""
         t = self.backend.tables
-        with self.backend.engine.begin() as conn:
+        with self.backend.transaction() as conn:
             ids = self._survey_ids(conn, key)
             if not ids:
                 raise CatalogueError(f"catalogue {self.url}: no survey {key!r}")
