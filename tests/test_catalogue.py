@@ -556,3 +556,35 @@ def test_the_commands_add_list_query_stats_report_export_remove(runs, catalogue_
     assert code == 2 and "does not exist" in err and not (tmp_path / "none.gpkg").exists()
     code, _, err = cli("stats")
     assert code == 2 and "--catalogue" in err
+
+
+# --------------------------------------------------------------------------- reading a run
+def test_a_run_folder_as_tables_complexity_and_cover_per_quadrat(runs, tmp_path):
+    """Each complexity band's mean over a quadrat's cells (hand-computed from the raster),
+    and the cover of a run that segmented (its cover_quadrats.csv) on the quadrats."""
+    import geopandas as gpd
+    import rasterio
+
+    from reefcensus.catalogue.runs import read_run
+
+    run = tmp_path / "run"
+    shutil.copytree(runs[2]["dir"], run)
+    q = gpd.read_file(run / "quadrats.gpkg", layer="quadrats")
+    cover = pd.DataFrame(
+        {"quadrat_id": q["quadrat_id"], "valid_pixels": 100, "cover": np.linspace(0, 1, len(q))}
+    )
+    cover.to_csv(run / "cover_quadrats.csv", index=False)
+    tables = read_run(run, site="Kelp Bay", year=2023).tables
+    got = tables["quadrats"].set_index("quadrat_id")["cover"]
+    assert got.to_dict() == pytest.approx(cover.set_index("quadrat_id")["cover"].to_dict())
+    cx = tables["complexity"]
+    with rasterio.open(run / "complexity.tif") as ds:
+        band = ds.read(1)
+        rows, cols = np.indices(band.shape)
+        xs, ys = rasterio.transform.xy(ds.transform, rows.ravel(), cols.ravel())
+        metric = ds.descriptions[0]
+    xs, ys, vals = np.asarray(xs), np.asarray(ys), band.ravel().astype(float)
+    for quad in q.itertuples(index=False):
+        inside = shapely.contains_xy(quad.geometry, xs, ys) & np.isfinite(vals)
+        (value,) = cx[(cx["quadrat_id"] == quad.quadrat_id) & (cx["metric"] == metric)]["value"]
+        assert value == pytest.approx(vals[inside].mean(), rel=1e-12), quad.quadrat_id
