@@ -59,9 +59,17 @@ def runs(tmp_path_factory) -> list[dict]:
                 "[survey]\n", f'[survey]\nsite = "{site}"\ndate = {year}-11-14\n', 1
             )
             toml.write_text(text)
+        detections = toml.parent / "truth" / "boxes_coco.json"
+        if k == 2:  # reviewed detections: every third marked false (the annotation tool's points)
+            from reefcensus.survey import read_annotations
+
+            det = read_annotations(detections).table[["image_id", "u", "v", "label", "score"]]
+            det["verified"] = ["false" if i % 3 == 0 else "true" for i in range(len(det))]
+            detections = root / "reviewed.csv"
+            det.to_csv(detections, index=False)
         cfg = PipelineConfig.model_validate(
             {
-                "detections": {"path": str(toml.parent / "truth" / "boxes_coco.json")},
+                "detections": {"path": str(detections)},
                 "aggregate": {"default": "stationary"},
                 "quadrats": {"grid_m": 1.0},
                 "complexity": {"sizes_m": [0.5], "step_m": 0.1},
@@ -336,12 +344,18 @@ def test_individuals_inside_a_polygon_and_detections_by_verification(runs, fille
         urchins = cat.individuals_within(poly, crs="EPSG:32755", label="urchin")
         assert set(urchins["label"]) == {"urchin"} and len(urchins) <= len(got)
         by = cat.detections_by_verification()
-        assert set(by["verification"]) == {"unverified"}  # the runs' detections are not reviewed
-        for a, r in zip(added, runs, strict=True):
+        for k, (a, r) in enumerate(zip(added, runs, strict=True)):
             det = pd.read_parquet(r["dir"] / "detections.parquet")
-            n = by[by["survey_id"] == a["survey_id"]].set_index("label")["n"]
-            assert n.to_dict() == det["label"].value_counts().to_dict()
-        assert cat.detections_by_verification("verified").empty
+            n = by[by["survey_id"] == a["survey_id"]].set_index(["label", "verification"])["n"]
+            if k < 2:  # not reviewed
+                status = pd.Series("unverified", index=det.index)
+            else:  # the third survey's detections were reviewed: every third one false
+                status = det["verified"].map({"true": "verified", "false": "rejected"})
+                assert set(status) == {"verified", "rejected"}
+            expect = det.groupby([det["label"], status]).size()
+            assert n.to_dict() == expect.to_dict()
+        rejected = cat.detections_by_verification("rejected")
+        assert set(rejected["survey_id"]) == {added[2]["survey_id"]}
 
 
 def test_verification_status_comes_from_the_review_marks():
@@ -349,8 +363,8 @@ def test_verification_status_comes_from_the_review_marks():
 
     det = pd.DataFrame({"verified": [True, False, None, True]})
     assert _verification(det).tolist() == ["verified", "rejected", "unverified", "verified"]
-    det = pd.DataFrame({"verdict": ["false", "true", None]})
-    assert _verification(det).tolist() == ["rejected", "verified", "unverified"]
+    det = pd.DataFrame({"verdict": ["false", "TRUE", None, "maybe"]})
+    assert _verification(det).tolist() == ["rejected", "verified", "unverified", "unverified"]
 
 
 # --------------------------------------------------------------------------- QGIS / GDAL

@@ -159,11 +159,12 @@ def _complexity(run: Path, quadrats: pd.DataFrame) -> pd.DataFrame:
 def _verification(det: pd.DataFrame) -> pd.Series:
     """``verified`` / ``rejected`` from a ``verified`` (or ``verdict``) column of the
     detections (the annotation tool's review), else ``unverified``."""
+    marks = {"true": True, "false": False, "1": True, "0": False, "yes": True, "no": False}
     out = pd.Series("unverified", index=det.index, dtype=object)
     for col in ("verified", "verdict"):
         if col in det:
             v = det[col].map(
-                lambda x: {True: True, False: False, "true": True, "false": False}.get(x)
+                lambda x: x if isinstance(x, bool) else marks.get(str(x).strip().lower())
             )
             out[v.eq(True)] = "verified"
             out[v.eq(False)] = "rejected"
