@@ -3,6 +3,7 @@ import json
 import numpy as np
 import pytest
 
+from reefcensus.errors import InputError
 from reefcensus.report.writers import write_coco, write_viame_csv
 from reefcensus.survey.annotations import read_annotations
 
@@ -143,3 +144,24 @@ def test_every_reader_yields_the_detection_columns(fmt, write):
     r = read_annotations(write(*files[fmt]), fmt)
     assert list(r.table.columns[: len(DETECTION_COLUMNS)]) == DETECTION_COLUMNS
     assert r.table["detection_id"].is_unique
+
+
+def test_a_parquet_detections_table_reads_back_with_bad_rows_rejected(write, tmp_path):
+    """`detect predict -o x.parquet` and a run's detections.parquet are accepted wherever
+    detections are (`run --detections`, `localise`), checked row by row like every reader."""
+    r = read_annotations(write("a.json", json.dumps(coco_doc())))
+    table = r.table.assign(track="t")
+    table.loc[1, "score"] = 1.7  # not a probability
+    table.to_parquet(tmp_path / "det.parquet")
+    back = read_annotations(tmp_path / "det.parquet")
+    assert back.format == "parquet"
+    assert back.table["detection_id"].tolist() == [table["detection_id"][0]]
+    assert back.table.loc[0, ["xmin", "ymin", "xmax", "ymax"]].tolist() == [9.5, 19.5, 39.5, 59.5]
+    assert back.table.loc[0, "track"] == "t"  # extra columns travel along
+    assert back.rejected["line"].tolist() == [2] and "score" in back.rejected["field"].iloc[0]
+    (tmp_path / "pts.parquet").write_bytes(b"PAR1 but not really")
+    with pytest.raises(InputError, match=r"pts\.parquet: not a readable Parquet file"):
+        read_annotations(tmp_path / "pts.parquet")
+    table.drop(columns=["label"]).to_parquet(tmp_path / "nolabel.parquet")
+    with pytest.raises(InputError, match=r"nolabel\.parquet: columns"):
+        read_annotations(tmp_path / "nolabel.parquet")

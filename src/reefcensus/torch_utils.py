@@ -63,3 +63,15 @@ def resolve_bundled(name_or_path: str | PathLike[str], package: str, what: str) 
         f"no such {what} file or bundled name",
         expected=f"a .pt file or one of {sorted(bundled)}",
     )
+
+
+def load_payload(path: Path, torch: ModuleType):
+    """A checkpoint file's contents (tensors and plain types only: ``weights_only``); a file
+    that is not one is an error naming it, with the first line of torch's reason."""
+    try:
+        return torch.load(path, map_location="cpu", weights_only=True)
+    except Exception as e:
+        first = next((ln for ln in str(e).splitlines() if ln.strip()), type(e).__name__)
+        raise InputError(
+            path, f"not a PyTorch checkpoint ({first[:160]})", expected="a .pt file"
+        ) from e

@@ -12,7 +12,7 @@ import numpy as np
 import typer
 
 from reefcensus.cli.app import app
-from reefcensus.cli.common import JsonFlag, _about, _emit, _read_table
+from reefcensus.cli.common import JsonFlag, _about, _emit, _read_layer, _read_table
 from reefcensus.errors import ReefcensusError
 
 
@@ -457,12 +457,11 @@ def density(
     as_json: JsonFlag = False,
 ) -> None:
     """Counts and densities (m^-2) per quadrat."""
-    import geopandas as gpd
 
     from reefcensus.analyse.quadrats import count_in_quadrats
 
     with _about(quadrats_file, points):
-        q = gpd.read_file(quadrats_file, layer="quadrats")
+        q = _read_layer(quadrats_file, "quadrats", "quadrats from `reefcensus quadrats`")
         pts = _read_table(points)
         if "status" in pts:
             pts = pts[pts["status"] == "hit"]

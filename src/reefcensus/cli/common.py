@@ -87,13 +87,9 @@ def _about(*inputs: object) -> Iterator[None]:
 
 
 def _read_detections(path: Path):
-    import pandas as pd
 
     from reefcensus.survey import read_annotations
 
-    if path.suffix.lower() == ".parquet":
-        _must_be_file(path, "a Parquet detections table")
-        return pd.read_parquet(path)
     result = read_annotations(path)
     if len(result.rejected):
         err.print(
@@ -127,3 +123,18 @@ def _read_table(path: Path):
         layer = "localised" if "localised" in layers else layers[0]
         return pd.DataFrame(gpd.read_file(path, layer=layer).drop(columns="geometry"))
     raise ReefcensusError(f"{path}: expected a .gpkg, .parquet or .csv localised table")
+
+
+def _read_layer(path: Path, layer: str, what: str):
+    """One layer of a GeoPackage, or an error naming the file and what was expected."""
+    import geopandas as gpd
+    import pyogrio
+
+    _must_be_file(path, what)
+    try:
+        layers = [name for name, _ in pyogrio.list_layers(path)]
+    except pyogrio.errors.DataSourceError:
+        raise ReefcensusError(f"{path}: not a GeoPackage (expected {what})") from None
+    if layer not in layers:
+        raise ReefcensusError(f"{path}: no layer '{layer}' (expected {what}; it has {layers})")
+    return gpd.read_file(path, layer=layer)

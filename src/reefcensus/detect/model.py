@@ -25,7 +25,7 @@ from pathlib import Path
 from typing import Any
 
 from reefcensus.errors import InputError
-from reefcensus.torch_utils import require_torch
+from reefcensus.torch_utils import load_payload, require_torch
 
 IMAGENET_MEAN = (0.485, 0.456, 0.406)
 IMAGENET_STD = (0.229, 0.224, 0.225)
@@ -286,10 +286,7 @@ def load_checkpoint(name_or_path: str | PathLike[str], *, device=None):
     from reefcensus.torch_utils import choose_device
 
     path = resolve_checkpoint(name_or_path)
-    try:
-        payload = torch.load(path, map_location="cpu", weights_only=True)
-    except Exception as e:
-        raise InputError(path, f"cannot read checkpoint: {e}", expected="a .pt file") from e
+    payload = load_payload(path, torch)
     if not isinstance(payload, dict) or payload.get("format") != CHECKPOINT_FORMAT:
         raise InputError(
             path,

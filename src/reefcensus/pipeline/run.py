@@ -20,15 +20,14 @@ in, out and rejected (with reasons in the stage's rejected table).
 from __future__ import annotations
 
 import json
-import tomllib
 from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 from typing import Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from pydantic import BaseModel, ConfigDict, Field
 
-from reefcensus.errors import InputError
 from reefcensus.fileio import write_text
+from reefcensus.tomlconfig import load_toml
 
 
 class _Section(BaseModel):
@@ -161,16 +160,7 @@ def load_pipeline_config(path: str | Path | None) -> tuple[PipelineConfig, Path 
     if path is None:
         return PipelineConfig(), None
     path = Path(path)
-    if not path.exists():
-        raise InputError(path, "file not found", expected="a pipeline TOML")
-    try:
-        data = tomllib.loads(path.read_text(encoding="utf-8"))
-        return PipelineConfig.model_validate(data), path.parent
-    except tomllib.TOMLDecodeError as exc:
-        raise InputError(path, f"not valid TOML: {exc}") from None
-    except ValidationError as exc:
-        err = exc.errors()[0]
-        raise InputError(path, err["msg"], field=".".join(map(str, err["loc"]))) from None
+    return load_toml(path, PipelineConfig, "a pipeline TOML"), path.parent
 
 
 def _versions() -> dict[str, str]:

@@ -21,6 +21,7 @@ from reefcensus.segment.models import THESIS_FEATURES, build_model, uses_dem
 from reefcensus.torch_utils import (
     bundled_files,
     choose_device,
+    load_payload,
     require_torch,
     resolve_bundled,
     seed_everything,
@@ -133,10 +134,7 @@ class Segmenter:
     def load(cls, path: str | PathLike[str], *, device=None) -> Segmenter:
         torch, _ = require_torch("Segmentation")
         path = resolve_segmenter(path)
-        try:
-            payload = torch.load(path, map_location="cpu", weights_only=True)
-        except Exception as e:
-            raise InputError(path, f"cannot read checkpoint: {e}", expected="a .pt file") from e
+        payload = load_payload(path, torch)
         if not isinstance(payload, dict) or payload.get("format") != CHECKPOINT_FORMAT:
             raise InputError(
                 path,

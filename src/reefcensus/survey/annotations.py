@@ -604,9 +604,39 @@ def read_point_csv(path: str | PathLike[str], *, box_size_px: float | None = Non
     return ReadResult(table, rejects.frame(), "annotations", "points", {})
 
 
+def read_detections_parquet(path: str | PathLike[str]) -> ReadResult:
+    """A detections table saved as Parquet (``detect predict -o x.parquet``, a run's
+    ``detections.parquet``): ``label`` and ``u, v`` or the box corners, in reefcensus' pixel
+    convention; every row checked as in the other readers (rows are numbered from 1)."""
+    rejects = Rejects(path)
+    try:
+        raw = pd.read_parquet(path)
+    except Exception as exc:  # pyarrow's errors: not Parquet, truncated, unreadable
+        first = next((ln for ln in str(exc).splitlines() if ln.strip()), type(exc).__name__)
+        raise InputError(path, f"not a readable Parquet file ({first[:160]})") from None
+    cols = set(raw.columns)
+    box = {"xmin", "ymin", "xmax", "ymax"}
+    if "label" not in cols or not ({"u", "v"} <= cols or box <= cols):
+        raise InputError(
+            path,
+            f"columns {sorted(cols)}",
+            expected="a detections table: label, and u, v or xmin, ymin, xmax, ymax",
+        )
+    df = raw.copy()
+    if not box <= cols:  # points: boxes of zero size
+        df["xmin"], df["xmax"], df["ymin"], df["ymax"] = df["u"], df["u"], df["v"], df["v"]
+    df["label"] = df["label"].astype(str)
+    table = detections_frame(df.reset_index(drop=True))
+    ok_rows = validate_detections(table, [(i + 1, "") for i in range(len(table))], rejects)
+    table = table.loc[ok_rows].reset_index(drop=True)
+    return ReadResult(table, rejects.frame(), "annotations", "parquet", {})
+
+
 def sniff_annotation_format(path: str | PathLike[str]) -> str | None:
     """The annotation format from a file's name and first 64 KB (never the whole file)."""
     path = Path(path)
+    if path.suffix.lower() == ".parquet":
+        return "parquet"
     head = read_head(path)
     if head is None:
         return None
@@ -645,6 +675,7 @@ READERS = {
     "biigle": read_biigle_csv,
     "squidle": read_squidle_csv,
     "points": read_point_csv,
+    "parquet": read_detections_parquet,
 }
 
 

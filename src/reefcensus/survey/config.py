@@ -28,13 +28,12 @@ Paths are relative to the TOML file.
 
 from __future__ import annotations
 
-import tomllib
 from pathlib import Path
 from typing import Literal
 
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
+from pydantic import BaseModel, ConfigDict, Field, field_validator
 
-from reefcensus.errors import InputError
+from reefcensus.tomlconfig import load_toml
 
 
 class _Strict(BaseModel):
@@ -104,23 +103,4 @@ class SurveyConfig(_Strict):
 
 def load_config(path: str | Path) -> SurveyConfig:
     """Parse and validate a survey TOML; errors name the key and what was expected."""
-    path = Path(path)
-    if not path.exists():
-        raise InputError(path, "file not found", expected="a survey TOML file")
-    try:
-        data = tomllib.loads(path.read_text(encoding="utf-8"))
-    except tomllib.TOMLDecodeError as exc:
-        raise InputError(path, f"not valid TOML: {exc}") from None
-    try:
-        return SurveyConfig.model_validate(data)
-    except ValidationError as exc:
-        err = exc.errors()[0]
-        key = ".".join(str(p) for p in err["loc"])
-        given = err.get("input")
-        message = err["msg"]
-        if err["type"] == "extra_forbidden":
-            message = "unknown key"
-        elif given is not None and not isinstance(given, dict):
-            message += f", got {given!r}"
-        more = f" (and {len(exc.errors()) - 1} more problem(s))" if len(exc.errors()) > 1 else ""
-        raise InputError(path, message + more, field=key) from None
+    return load_toml(path, SurveyConfig, "a survey TOML file")
