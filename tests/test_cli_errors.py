@@ -213,7 +213,7 @@ def test_bad_input_is_one_error_line(name, case, files, tmp_path):
         named = {str(given[k]) for k in inputs}
         assert any(n in result.stderr for n in named), f"no input named in {result.stderr!r}"
     if name == "run":
-        assert not (tmp_path / "run" / ".state").exists()  # nothing left behind
+        assert not (tmp_path / "run").exists()  # nothing left behind
 
 
 def test_debug_shows_the_traceback(tmp_path):

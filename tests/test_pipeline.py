@@ -315,3 +315,31 @@ def test_a_shortened_detections_file_is_not_resumed(world, tmp_path):
     assert st["complexity"]["resumed"] is True
     assert len(pd.read_parquet(out / "localised.parquet")) == n // 2
     assert st["aggregate"]["rows_in"] == n // 2
+
+
+def test_fallbacks_and_skips_are_said_and_recorded(world, tmp_path, capsys):
+    """A survey without a mesh is localised on a flat seafloor: one line on stderr and a
+    note in run.json (the report lists them), as for every stage skipped."""
+    folder = Path(world["outputs"]["survey"]).parent
+    text = (folder / "survey.toml").read_text()
+    no_mesh = folder / "survey-no-mesh.toml"  # beside the original: its paths still resolve
+    no_mesh.write_text("\n".join(ln for ln in text.splitlines() if not ln.startswith("mesh ")))
+    cfg = PipelineConfig.model_validate(
+        {
+            "detections": {"path": str(folder / "truth" / "boxes_coco.json")},
+            "aggregate": {"methods": {"urchin": "stationary", "lobster": "stationary"}},
+            "complexity": {"sizes_m": [0.3], "step_m": 0.1},
+            "sdm": None,
+        }
+    )
+    record = run_pipeline(no_mesh, tmp_path / "run", cfg, show_progress=True)
+    err = capsys.readouterr().err
+    notes = {(n["stage"], n["note"].split(":")[0]) for n in record["notes"]}
+    assert ("localise", "the survey has no mesh") in notes
+    assert "[localise] note: the survey has no mesh" in err
+    skipped = [n for n in record["notes"] if n["note"].startswith("skipped")]
+    assert {n["stage"] for n in skipped} >= {"segment"}  # no [segment] checkpoint
+    assert "[segment] skipped: no [segment] checkpoint" in err
+    assert "done in 0.0 s" not in err.split("[segment]")[1].splitlines()[0]
+    saved = json.loads((tmp_path / "run" / "run.json").read_text())
+    assert saved["notes"] == record["notes"]

@@ -28,7 +28,7 @@ def progress(
 def say(message: str, *, enabled: bool = True) -> None:
     """A one-line status message on stderr."""
     if enabled:
-        _console.print(message, highlight=False)
+        _console.print(message, highlight=False, soft_wrap=True)
 
 
 class _Bar:

@@ -7,8 +7,6 @@ from typing import Any
 
 import pandas as pd
 
-from reefcensus.progress import say
-
 
 def aggregate_by_label(loc: pd.DataFrame, survey, ac, out: Path, *, seed: int = 0) -> dict:
     """Aggregate each label of the localised table with its method (``ac``: the
@@ -41,7 +39,6 @@ def aggregate_by_label(loc: pd.DataFrame, survey, ac, out: Path, *, seed: int = 
             write_parquet(footprints, out / "footprints.parquet")
         if method == "bayes" and (footprints is None or len(footprints) == 0):
             note = "no image footprints could be cast onto the seafloor: exact used instead"
-            say(f"  {label}: {note}")
             method = "exact"
         opts: dict[str, Any] = {"model": thesis} if method in ("exact", "mht") else {}
         if method == "stationary":
@@ -124,4 +121,5 @@ def aggregate_by_label(loc: pd.DataFrame, survey, ac, out: Path, *, seed: int = 
         "rejected": len(rej),
         "individuals": len(ind),
         "by_label": summary,
+        "notes": [f"{label}: {s['note']}" for label, s in summary.items() if s.get("note")],
     }

@@ -210,14 +210,15 @@ def run_pipeline(
     from reefcensus.survey import load_survey
 
     out = Path(out_dir)
+    survey = load_survey(survey_toml)  # a survey that cannot be read leaves no folder behind
     out.mkdir(parents=True, exist_ok=True)
-    survey = load_survey(survey_toml)
     record: dict[str, Any] = {
         "survey": str(survey_toml),
         "config": config.model_dump(mode="json"),
         "versions": _versions(),
         "seed": config.seed,
         "stages": {},
+        "notes": [],  # every fallback and skip, as {"stage", "note"}
     }
     ctx = Context(
         out=out,

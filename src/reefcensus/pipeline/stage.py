@@ -26,6 +26,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import pandas as pd
+from rich.markup import escape
 
 from reefcensus.errors import ReefcensusError
 from reefcensus.fileio import atomic_path, write_text
@@ -181,6 +182,7 @@ def run_stages(stages: list[Stage], ctx: Context, *, survey_fp: str, version: st
             if not missing:
                 ctx.record["stages"][stage.name] = {**prior, "resumed": True}
                 say(f"\\[{stage.name}] already done (resumed)", enabled=ctx.show_progress)
+                _notes(ctx, stage.name, prior)
                 continue
             why = f"outputs missing: {', '.join(missing)}"
         elif prior is not None:
@@ -189,7 +191,7 @@ def run_stages(stages: list[Stage], ctx: Context, *, survey_fp: str, version: st
             why = None
         if why is not None:
             say(
-                f"\\[{stage.name}] {why}: recomputing it and the stages after it",
+                f"\\[{stage.name}] {escape(why)}: recomputing it and the stages after it",
                 enabled=ctx.show_progress,
             )
         _remove(ctx.out, stage, record_path)
@@ -212,8 +214,24 @@ def run_stages(stages: list[Stage], ctx: Context, *, survey_fp: str, version: st
             info["recomputed"] = why
         shutil.rmtree(ctx.work / "scratch", ignore_errors=True)
         write_text(record_path, json.dumps(info, default=str))
-        say(f"\\[{stage.name}] done in {info['seconds']:.1f} s", enabled=ctx.show_progress)
+        if "skipped" in info:
+            say(f"\\[{stage.name}] skipped: {escape(info['skipped'])}", enabled=ctx.show_progress)
+        else:
+            say(f"\\[{stage.name}] done in {info['seconds']:.1f} s", enabled=ctx.show_progress)
+        _notes(ctx, stage.name, info)
         ctx.record["stages"][stage.name] = {**info, "resumed": False}
+
+
+def _notes(ctx: Context, name: str, info: dict) -> None:
+    """Every decision a stage took for the user (a fallback, a skip): one line on stderr,
+    and a row of ``run.json``'s ``notes`` (the report lists them)."""
+    for note in info.get("notes", []):
+        say(f"\\[{name}] note: {escape(note)}", enabled=ctx.show_progress)
+    items = [
+        *info.get("notes", []),
+        *([f"skipped: {info['skipped']}"] if "skipped" in info else []),
+    ]
+    ctx.record.setdefault("notes", []).extend({"stage": name, "note": n} for n in items)
 
 
 def _what_changed(old: dict, new: dict) -> str:

@@ -56,7 +56,14 @@ def run(ctx: Context) -> dict:
     ctx.write_parquet(loc, ctx.out / "localised.parquet")
     write_geopackage(loc, ctx.out / "localised.gpkg", "localised", survey.crs)
     counts = loc["status"].value_counts().to_dict()
+    notes = []
+    if survey.mesh_path is None and (det["source"] == "image").any():
+        notes.append(
+            "the survey has no mesh: detections in raw images were placed on a flat "
+            "seafloor at the vehicle's altitude (less accurate over rough reef)"
+        )
     return {
+        "notes": notes,
         "rows_in": len(det),
         "rows_out": int(counts.get("hit", 0)),
         "rejected": int(len(loc) - counts.get("hit", 0)),
