@@ -439,7 +439,7 @@ def _survey(images: pd.DataFrame) -> Survey:
 
 
 def test_detections_without_a_time_take_their_images(tmp_path):
-    from reefcensus.localise.localise import localise
+    from reefcensus.localise.survey import localise
 
     images = pd.DataFrame(
         {

@@ -13,7 +13,7 @@ orientation in W.  Picked by name; ``zyx-body`` is the default (DESIGN.md sectio
   can be compared; it does not match the thesis's own text.
 
 Which one a data set follows is an empirical question: :func:`compare_conventions` (in
-``localise.localise``) localises repeat views of the same targets under each and reports the
+``localise.survey.localise``) localises repeat views of the same targets under each and reports the
 spread; the tightest wins.
 """
 

@@ -318,7 +318,7 @@ def write_darwin_core_archive(
 ) -> Path:
     """A Darwin Core Archive (zip): ``meta.xml``, ``eml.xml``, ``event.txt`` (core) and
     ``occurrence.txt`` (extension, linked by ``eventID``), tab-separated UTF-8."""
-    from reefcensus.report.writers import atomic_path
+    from reefcensus.fileio import atomic_path
 
     survey_id = str(events["eventID"].iloc[0])
     with atomic_path(path) as tmp, zipfile.ZipFile(tmp, "w", zipfile.ZIP_DEFLATED) as z:

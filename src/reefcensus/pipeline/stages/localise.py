@@ -17,9 +17,9 @@ from reefcensus.report.writers import write_geopackage
 
 
 def run(ctx: Context) -> dict:
-    from reefcensus.localise.localise import localise
     from reefcensus.localise.parallel import chunks_by_image
     from reefcensus.localise.raycast import make_raycaster
+    from reefcensus.localise.survey import localise
 
     survey, parts_dir, lc = ctx.survey, ctx.work, ctx.config.localise
     det = pd.read_parquet(ctx.out / "detections.parquet")
