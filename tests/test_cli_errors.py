@@ -129,9 +129,9 @@ def files(tmp_path_factory, demo_survey):
     pd.DataFrame(
         {"site": ["a", "a", "b", "b"], "year": [1, 2, 1, 2], "density_per_m2": [1, 2, 3, 4.0]}
     ).to_csv(d / "table.csv", index=False)
-    gpd.GeoDataFrame({"quadrat_id": [0]}, geometry=[box(0, 0, 4, 4)], crs="EPSG:32755").to_file(
-        d / "quadrats.gpkg", layer="quadrats"
-    )
+    gpd.GeoDataFrame(
+        {"quadrat_id": [0], "area_m2": [16.0]}, geometry=[box(0, 0, 4, 4)], crs="EPSG:32755"
+    ).to_file(d / "quadrats.gpkg", layer="quadrats")
     (d / "model.pt").write_bytes(b"not a checkpoint")
     (d / "run").mkdir()
     return {
@@ -234,3 +234,28 @@ def test_errors_are_never_wrapped(tmp_path):
     result = CliRunner().invoke(app, ["info", str(deep)])
     _assert_one_error_line(result, "info <long path>")
     assert str(deep) in result.stderr
+
+
+UNWRITABLE = Path("/sys/reefcensus-test")  # refused even to root (CI runs as root)
+
+
+def _refused() -> bool:
+    try:
+        UNWRITABLE.mkdir()
+    except OSError:
+        return True
+    UNWRITABLE.rmdir()
+    return False
+
+
+@pytest.mark.skipif(not _refused(), reason=f"{UNWRITABLE} can be written here")
+@pytest.mark.parametrize(
+    "name",
+    ["quadrats", "complexity-raster", "localise", "run", "simulate shift", "density"],
+)
+def test_an_output_folder_that_cannot_be_written_is_one_error_line(name, files, tmp_path):
+    template = [*TEMPLATES[name], *(["-o", "{out}/d.csv"] if name == "density" else [])]
+    args = [*name.split(), *_args(template, files, UNWRITABLE)]
+    result = CliRunner().invoke(app, args)
+    _assert_one_error_line(result, " ".join(args))
+    assert str(UNWRITABLE) in result.stderr

@@ -9,7 +9,7 @@ from typing import Annotated, Any
 import typer
 
 from reefcensus.cli.app import app
-from reefcensus.cli.common import JsonFlag, _emit, _read_table, err
+from reefcensus.cli.common import JsonFlag, Output, _emit, _read_table, err
 from reefcensus.errors import ReefcensusError
 
 
@@ -111,9 +111,7 @@ def aggregate(
             "from the first 20,000 detections, then the MAP of all, no interval)"
         ),
     ] = True,
-    output: Annotated[
-        Path | None, typer.Option("-o", "--output", help="individuals .gpkg (+ CSVs beside it)")
-    ] = None,
+    output: Annotated[Path | None, Output(help="individuals .gpkg (+ CSVs beside it)")] = None,
     plot: Annotated[
         Path | None, typer.Option(help="hypothesis scores or the abundance posterior (PNG)")
     ] = None,

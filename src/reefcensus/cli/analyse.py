@@ -12,8 +12,8 @@ import numpy as np
 import typer
 
 from reefcensus.cli.app import app
-from reefcensus.cli.common import JsonFlag, _about, _emit, _read_layer, _read_table
-from reefcensus.errors import ReefcensusError
+from reefcensus.cli.common import JsonFlag, Output, _about, _emit, _read_layer, _read_table
+from reefcensus.errors import InputError, ReefcensusError
 
 
 def _load_surface(path: Path):
@@ -24,7 +24,12 @@ def _load_surface(path: Path):
     if path.suffix.lower() in MESH_SUFFIXES:
         mesh = read_mesh(path)
         return "mesh", (np.asarray(mesh.vertices), np.asarray(mesh.faces))
-    with open_raster(path) as ds:
+    try:
+        ds = open_raster(path)
+    except InputError as exc:  # say that a mesh would do as well
+        expected = f"a DEM GeoTIFF, or a mesh ({', '.join(MESH_SUFFIXES)})"
+        raise InputError(path, exc.reason, expected=expected) from None
+    with ds:
         z = ds.read(1, masked=True).astype(float).filled(np.nan)
         return "dem", (z, ds.transform, ds.crs)
 
@@ -165,7 +170,7 @@ def complexity(
 @app.command("complexity-raster")
 def complexity_raster(
     surface: Annotated[Path, typer.Argument(help="mesh (PLY/OBJ) or DEM (GeoTIFF)")],
-    output: Annotated[Path, typer.Option("-o", "--output", help="multi-band GeoTIFF")],
+    output: Annotated[Path, Output(help="multi-band GeoTIFF")],
     sizes: Annotated[str, typer.Option(help="quadrat sides, m, comma separated")] = (
         "0.6,0.8,1.0,1.2,1.4,1.6"
     ),
@@ -304,7 +309,7 @@ def sdm(
         Path | None, typer.Option(help="true intensity (simulated surveys): report the oracle AUC")
     ] = None,
     seed: Annotated[int, typer.Option(help="random seed")] = 0,
-    output: Annotated[Path | None, typer.Option("-o", "--output", help="output folder")] = None,
+    output: Annotated[Path | None, Output(help="output folder")] = None,
     as_json: JsonFlag = False,
 ) -> None:
     """MaxEnt species distribution model: cross-validated AUC, point-biserial correlation,
@@ -397,7 +402,7 @@ def sdm(
 @app.command()
 def quadrats(
     raster: Annotated[Path, typer.Argument(help="mosaic or DEM whose data defines the valid area")],
-    output: Annotated[Path, typer.Option("-o", "--output", help="quadrats .gpkg")],
+    output: Annotated[Path, Output(help="quadrats .gpkg")],
     grid: Annotated[float | None, typer.Option(help="regular grid of squares of this side, m")] = (
         None
     ),
@@ -453,7 +458,7 @@ def density(
     quadrats_file: Annotated[Path, typer.Argument(help="quadrats .gpkg")],
     points: Annotated[Path, typer.Argument(help="individuals or detections (.gpkg/.csv/...)")],
     label: Annotated[str | None, typer.Option(help="keep only this label")] = None,
-    output: Annotated[Path | None, typer.Option("-o", "--output", help="densities .csv")] = None,
+    output: Annotated[Path | None, Output(help="densities .csv")] = None,
     as_json: JsonFlag = False,
 ) -> None:
     """Counts and densities (m^-2) per quadrat."""
@@ -493,9 +498,7 @@ def stats(
     year: Annotated[str | None, typer.Option(help="year column (ANOVA, summaries)")] = None,
     automated: Annotated[str | None, typer.Option(help="automated count column")] = None,
     manual: Annotated[str | None, typer.Option(help="manual count column")] = None,
-    output: Annotated[
-        Path | None, typer.Option("-o", "--output", help="folder for tables and the trend plot")
-    ] = None,
+    output: Annotated[Path | None, Output(help="folder for tables and the trend plot")] = None,
     as_json: JsonFlag = False,
 ) -> None:
     """Mean and SE per site and year, automated vs manual (paired t-test), and a two-way
@@ -541,9 +544,7 @@ def presence_random(
         float, typer.Option(help="random points at least this far from a presence, m")
     ] = 0.5,
     seed: Annotated[int, typer.Option(help="random seed")] = 0,
-    output: Annotated[
-        Path | None, typer.Option("-o", "--output", help="folder for the table and plot")
-    ] = None,
+    output: Annotated[Path | None, Output(help="folder for the table and plot")] = None,
     as_json: JsonFlag = False,
 ) -> None:
     """Complexity at presences vs random points, Welch's t-test per band (thesis Fig. 6.1)."""

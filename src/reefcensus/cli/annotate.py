@@ -9,7 +9,7 @@ from typing import Annotated
 import typer
 
 from reefcensus.cli.app import app
-from reefcensus.cli.common import _about, _read_detections, err
+from reefcensus.cli.common import Output, _about, _read_detections, err
 
 
 @app.command()
@@ -17,9 +17,7 @@ def annotate(
     source: Annotated[Path, typer.Argument(help="a mosaic GeoTIFF or a folder of raw images")],
     labels: Annotated[str, typer.Option(help="comma-separated labels")] = "urchin,lobster",
     mode: Annotated[str, typer.Option(help="points, boxes or verify")] = "points",
-    output: Annotated[Path, typer.Option("-o", "--output", help="annotations file (JSON)")] = Path(
-        "annotations.json"
-    ),
+    output: Annotated[Path, Output(help="annotations file (JSON)")] = Path("annotations.json"),
     import_: Annotated[
         Path | None,
         typer.Option("--import", help="annotations or detections to load (e.g. to verify)"),

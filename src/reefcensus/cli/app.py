@@ -76,6 +76,8 @@ class _Group(TyperGroup):
                 raise
             err_line("interrupted")
             raise typer.Exit(130) from None
+        except BrokenPipeError:  # stdout closed early (`| head`): typer exits quietly
+            raise
         except Exception as exc:
             message = expected_error(exc)
             if message is None or _debug["on"]:

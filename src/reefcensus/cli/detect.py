@@ -8,7 +8,7 @@ from typing import Annotated, Any
 import typer
 
 from reefcensus.cli.app import app
-from reefcensus.cli.common import JsonFlag, _about, _emit, _read_detections, err
+from reefcensus.cli.common import JsonFlag, Output, _about, _emit, _read_detections, err
 from reefcensus.errors import ReefcensusError
 
 detect_app = typer.Typer(
@@ -127,7 +127,7 @@ def _train(
 
 @detect_app.command("train")
 def train(
-    output: Annotated[Path, typer.Option("-o", "--output", help="checkpoint to write (.pt)")],
+    output: Annotated[Path, Output(help="checkpoint to write (.pt)")],
     images: Images = None,
     annotations: Annotations = None,
     mosaic: Mosaic = None,
@@ -170,7 +170,7 @@ def train(
 @detect_app.command("finetune")
 def finetune(
     checkpoint: Annotated[str, typer.Argument(help="checkpoint file or bundled name")],
-    output: Annotated[Path, typer.Option("-o", "--output", help="checkpoint to write (.pt)")],
+    output: Annotated[Path, Output(help="checkpoint to write (.pt)")],
     images: Images = None,
     annotations: Annotations = None,
     mosaic: Mosaic = None,
@@ -204,9 +204,7 @@ def finetune(
 @detect_app.command("predict")
 def predict(
     checkpoint: Annotated[str, typer.Argument(help="checkpoint file or bundled name")],
-    output: Annotated[
-        Path, typer.Option("-o", "--output", help=".csv, .parquet, .gpkg (mosaic) or .json (COCO)")
-    ],
+    output: Annotated[Path, Output(help=".csv, .parquet, .gpkg (mosaic) or .json (COCO)")],
     images: Images = None,
     survey: Annotated[Path | None, typer.Option(help="survey.toml: its images")] = None,
     mosaic: Mosaic = None,
@@ -376,7 +374,7 @@ def filter_temporal(
     localised: Annotated[
         Path, typer.Argument(help="localised raw-image detections (.parquet/.csv/.gpkg)")
     ],
-    output: Annotated[Path, typer.Option("-o", "--output", help=".parquet or .csv")],
+    output: Annotated[Path, Output(help=".parquet or .csv")],
     k: Annotated[int, typer.Option(help="neighbouring frames that must confirm")] = 1,
     window: Annotated[int, typer.Option(help="frames each side to look in")] = 2,
     distance: Annotated[float, typer.Option(help="max distance of a confirmation (m)")] = 0.5,

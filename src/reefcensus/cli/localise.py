@@ -8,22 +8,20 @@ from typing import Annotated
 import typer
 
 from reefcensus.cli.app import app
-from reefcensus.cli.common import JsonFlag, _emit, _read_detections
+from reefcensus.cli.common import JsonFlag, Output, SurveyArg, _emit, _read_detections
 from reefcensus.errors import ReefcensusError
 
 
 @app.command()
 def localise(
-    survey: Annotated[Path, typer.Argument(help="survey.toml")],
+    survey: SurveyArg,
     detections: Annotated[
         Path,
         typer.Argument(
             help="detections (any annotation format, or Parquet of the detections table)"
         ),
     ],
-    output: Annotated[Path, typer.Option("-o", "--output", help=".gpkg, .parquet or .csv")] = Path(
-        "localised.gpkg"
-    ),
+    output: Annotated[Path, Output(help=".gpkg, .parquet or .csv")] = Path("localised.gpkg"),
     convention: Annotated[str, typer.Option(help="attitude convention")] = "zyx-body",
     flat_seafloor: Annotated[
         bool, typer.Option(help="ignore the mesh; use the plane at the vehicle's altitude")
@@ -70,7 +68,7 @@ def localise(
 
 @app.command()
 def views(
-    survey: Annotated[Path, typer.Argument(help="survey.toml")],
+    survey: SurveyArg,
     point: Annotated[str, typer.Option("--point", help="world point X,Y,Z (survey CRS)")],
     convention: Annotated[str, typer.Option(help="attitude convention")] = "zyx-body",
     as_json: JsonFlag = False,

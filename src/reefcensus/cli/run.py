@@ -9,16 +9,14 @@ from typing import Annotated
 import typer
 
 from reefcensus.cli.app import app
-from reefcensus.cli.common import JsonFlag, _emit, err
+from reefcensus.cli.common import JsonFlag, Output, SurveyArg, _emit, err
 from reefcensus.cli.survey import _survey_lines
 
 
 @app.command("run")
 def run_cmd(
-    survey: Annotated[Path, typer.Argument(help="survey.toml")],
-    output: Annotated[Path, typer.Option("-o", "--output", help="output folder")] = Path(
-        "reefcensus-run"
-    ),
+    survey: SurveyArg,
+    output: Annotated[Path, Output(help="output folder")] = Path("reefcensus-run"),
     config: Annotated[Path | None, typer.Option(help="pipeline.toml")] = None,
     detections: Annotated[
         Path | None, typer.Option(help="detections file (overrides the config)")
@@ -67,7 +65,7 @@ def run_cmd(
 def export_cmd(
     run_dir: Annotated[Path, typer.Argument(help="a finished run's folder")],
     fmt: Annotated[str, typer.Option("--format", "-f", help="coco | viame | dwc")],
-    output: Annotated[Path, typer.Option("-o", "--output", help="file to write")],
+    output: Annotated[Path, Output(help="file to write")],
     config: Annotated[
         Path | None,
         typer.Option(help="pipeline.toml whose [export] section to use (default: the run's)"),

@@ -8,7 +8,7 @@ from typing import Annotated, Any
 import typer
 
 from reefcensus.cli.app import app
-from reefcensus.cli.common import JsonFlag, _emit
+from reefcensus.cli.common import JsonFlag, Output, _emit
 from reefcensus.errors import ReefcensusError
 
 segment_app = typer.Typer(
@@ -54,7 +54,7 @@ def _features(text: str) -> tuple[int, ...]:
 def train(
     mosaic: MosaicOpt,
     dem: DemOpt,
-    output: Annotated[Path, typer.Option("-o", "--output", help="checkpoint to write (.pt)")],
+    output: Annotated[Path, Output(help="checkpoint to write (.pt)")],
     mask: MaskOpt = None,
     polygons: PolygonsOpt = None,
     model: Annotated[str, typer.Option(help="unet, unet-rgbd or wnet")] = "unet",
@@ -113,9 +113,7 @@ def predict(
     checkpoint: Annotated[Path, typer.Argument(help="segmentation checkpoint")],
     mosaic: MosaicOpt,
     dem: DemOpt,
-    output: Annotated[Path, typer.Option("-o", "--output", help="output folder")] = Path(
-        "segmentation"
-    ),
+    output: Annotated[Path, Output(help="output folder")] = Path("segmentation"),
     tile_size: TileOpt = 256,
     overlap: Annotated[
         int | None, typer.Option(help="tile overlap (px), blended; default a quarter tile")
@@ -170,9 +168,7 @@ def evaluate(
     polygons: PolygonsOpt = None,
     tile_size: TileOpt = 256,
     plot: Annotated[Path | None, typer.Option(help="PNG: IoU against cover")] = None,
-    output: Annotated[
-        Path | None, typer.Option("-o", "--output", help="CSV of tile scores")
-    ] = None,
+    output: Annotated[Path | None, Output(help="CSV of tile scores")] = None,
     as_json: JsonFlag = False,
 ) -> None:
     """IoU of every tile against the truth, and IoU against cover (thesis Fig. 6.8)."""
@@ -215,9 +211,7 @@ def compare(
     block_tiles: Annotated[int, typer.Option(help="tiles per side of a split block")] = 2,
     epochs: Annotated[int, typer.Option(help="the same budget for every model")] = 20,
     seed: Annotated[int, typer.Option(help="random seed")] = 0,
-    output: Annotated[Path, typer.Option("-o", "--output", help="output folder")] = Path(
-        "segment-comparison"
-    ),
+    output: Annotated[Path, Output(help="output folder")] = Path("segment-comparison"),
     as_json: JsonFlag = False,
 ) -> None:
     """Train the three models on the same spatial split with the same budget; test IoU

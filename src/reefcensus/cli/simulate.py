@@ -10,7 +10,7 @@ import numpy as np
 import typer
 
 from reefcensus.cli.app import app
-from reefcensus.cli.common import JsonFlag, _about, _emit
+from reefcensus.cli.common import JsonFlag, Output, _about, _emit
 from reefcensus.errors import ReefcensusError
 
 experiment_app = typer.Typer(no_args_is_help=True, help="Experiments on simulated surveys.")
@@ -23,9 +23,7 @@ app.add_typer(experiment_app, name="experiment")
 def experiment_robustness(
     runs: Annotated[int, typer.Option(help="simulated fig5.12 surveys")] = 50,
     seed: Annotated[int, typer.Option(help="first seed")] = 0,
-    output: Annotated[Path, typer.Option("-o", "--output", help="output folder")] = Path(
-        "robustness"
-    ),
+    output: Annotated[Path, Output(help="output folder")] = Path("robustness"),
     as_json: JsonFlag = False,
 ) -> None:
     """Thesis Fig. 5.13: tracker sigma^2 and density varied around the truth; how often do
@@ -48,9 +46,7 @@ def experiment_robustness(
 @experiment_app.command("accuracy")
 def experiment_accuracy(
     seeds: Annotated[int, typer.Option(help="seeds per preset")] = 5,
-    output: Annotated[Path, typer.Option("-o", "--output", help="output folder")] = Path(
-        "accuracy"
-    ),
+    output: Annotated[Path, Output(help="output folder")] = Path("accuracy"),
     as_json: JsonFlag = False,
 ) -> None:
     """Abundance from raw counts, DBSCAN, the thesis MHT, the exact MAP and the exact MAP with
@@ -107,9 +103,7 @@ def experiment_calibration(
     methods: Annotated[
         str, typer.Option(help="raw, dbscan, exact, bayes, stonesoup (comma-separated)")
     ] = "raw,dbscan,exact,bayes",
-    output: Annotated[Path, typer.Option("-o", "--output", help="output folder")] = Path(
-        "calibration"
-    ),
+    output: Annotated[Path, Output(help="output folder")] = Path("calibration"),
     as_json: JsonFlag = False,
 ) -> None:
     """Bias, RMSE, 95 % coverage and interval width of every method on the same simulated
@@ -168,7 +162,7 @@ def experiment_finetune(
     annotations: Annotated[int, typer.Option(help="one-click site annotations")] = 43,
     steps: Annotated[int, typer.Option(help="fine-tuning steps")] = 60,
     seed: Annotated[int, typer.Option(help="random seed")] = 0,
-    output: Annotated[Path | None, typer.Option("-o", "--output", help="CSV of the table")] = None,
+    output: Annotated[Path | None, Output(help="CSV of the table")] = None,
     as_json: JsonFlag = False,
 ) -> None:
     """Thesis Table 4.1 in miniature: mAP@0.5 of a generic detector and of the same detector
@@ -207,9 +201,7 @@ app.add_typer(simulate_app, name="simulate")
 def simulate_detections(
     preset: Annotated[str, typer.Option(help="table5.1, fig5.12 or lobster")] = "lobster",
     seed: Annotated[int, typer.Option(help="random seed")] = 0,
-    output: Annotated[Path, typer.Option("-o", "--output", help="output folder")] = Path(
-        "simulated-detections"
-    ),
+    output: Annotated[Path, Output(help="output folder")] = Path("simulated-detections"),
     as_json: JsonFlag = False,
 ) -> None:
     """Point-process survey (thesis 5.6): detections with truth, tracks and footprints."""
@@ -241,7 +233,7 @@ def simulate_detections(
 @simulate_app.command("shift")
 def simulate_shift(
     mosaic: Annotated[Path, typer.Argument(help="mosaic GeoTIFF of a simulated survey")],
-    output: Annotated[Path, typer.Option("-o", "--output", help="shifted GeoTIFF")],
+    output: Annotated[Path, Output(help="shifted GeoTIFF")],
     blur: Annotated[float, typer.Option(help="Gaussian blur sigma (px)")] = 1.5,
     as_json: JsonFlag = False,
 ) -> None:
@@ -256,9 +248,7 @@ def simulate_shift(
 def simulate_survey(
     preset: Annotated[str, typer.Option(help="demo, full or tiny")] = "demo",
     seed: Annotated[int, typer.Option(help="random seed")] = 0,
-    output: Annotated[Path, typer.Option("-o", "--output", help="output folder")] = Path(
-        "simulated-survey"
-    ),
+    output: Annotated[Path, Output(help="output folder")] = Path("simulated-survey"),
     stereo_baseline: Annotated[
         float | None, typer.Option(help="render a stereo rig with this baseline (m); default mono")
     ] = None,

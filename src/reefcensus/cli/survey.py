@@ -9,7 +9,7 @@ import typer
 from rich.markup import escape
 
 from reefcensus.cli.app import app
-from reefcensus.cli.common import JsonFlag, _emit, _read_detections
+from reefcensus.cli.common import JsonFlag, SurveyArg, _emit, _read_detections
 from reefcensus.errors import ReefcensusError
 
 
@@ -51,7 +51,7 @@ def _survey_lines(info: dict[str, Any]) -> list[str]:
 
 @app.command()
 def info(
-    survey: Annotated[Path, typer.Argument(help="survey.toml")],
+    survey: SurveyArg,
     plot: Annotated[
         Path | None, typer.Option("--plot", help="Also draw the track over the mosaic (PNG).")
     ] = None,
@@ -133,7 +133,7 @@ def inspect(
 
 @app.command("check-attitude")
 def check_attitude(
-    survey: Annotated[Path, typer.Argument(help="survey.toml")],
+    survey: SurveyArg,
     detections: Annotated[Path, typer.Argument(help="repeat detections of the same targets")],
     group: Annotated[str, typer.Option(help="column naming the target of each detection")] = (
         "track_id"

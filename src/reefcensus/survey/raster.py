@@ -49,6 +49,8 @@ def open_raster(path: str | PathLike[str], *, require_crs: bool = True):
     path = Path(path)
     if not path.exists():
         raise InputError(path, "file not found", expected="a GeoTIFF")
+    if path.is_dir():
+        raise InputError(path, "is a folder", expected="a GeoTIFF")
     try:
         ds = rasterio.open(path)  # a damaged CRS citation raises UnicodeDecodeError here
     except rasterio.errors.RasterioIOError as exc:
