@@ -502,15 +502,15 @@ def aggregate_bayes(
     ``posterior=False`` (for very large surveys): P_D and false alarms are learnt by the chain
     on the first ``learn_max`` detections (in time) only, and the whole survey gets the MAP
     association at those values, without an interval."""
-    from reefcensus.aggregate.aggregate import (
+    from reefcensus.aggregate.exact import chains
+    from reefcensus.aggregate.posterior import convolve, summarise
+    from reefcensus.aggregate.result import (
         HYPOTHESIS_COLUMNS,
         _by_label,
         _finish,
         _hyp_rows,
         _usable,
     )
-    from reefcensus.aggregate.exact import chains
-    from reefcensus.aggregate.posterior import convolve, summarise
 
     if footprints is None or len(footprints) == 0:
         raise InputError(
