@@ -320,7 +320,7 @@ def write_darwin_core_archive(
     """A Darwin Core Archive (zip): ``meta.xml``, ``eml.xml``, ``event.txt`` (core) and
     ``occurrence.txt`` (extension, linked by ``eventID``), tab-separated UTF-8.  The EML's
     ``packageId`` is ``package_id`` (default: the first event's id, for one survey)."""
-    from reefcensus.report.writers import atomic_path
+    from reefcensus.fileio import atomic_path
 
     survey_id = package_id or str(events["eventID"].iloc[0])
     with atomic_path(path) as tmp, zipfile.ZipFile(tmp, "w", zipfile.ZIP_DEFLATED) as z:
