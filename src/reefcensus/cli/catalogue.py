@@ -12,7 +12,7 @@ import typer
 from rich.markup import escape
 
 from reefcensus.cli.app import app
-from reefcensus.cli.common import JsonFlag
+from reefcensus.cli.common import JsonFlag, Output
 from reefcensus.cli.common import _emit as _emit_markup
 from reefcensus.errors import ReefcensusError
 
@@ -145,9 +145,7 @@ def query(
         str | None,
         typer.Option(help="detections: only verified | rejected | unverified"),
     ] = None,
-    output: Annotated[
-        Path | None, typer.Option("-o", "--output", help="write the rows (.csv, or .gpkg)")
-    ] = None,
+    output: Annotated[Path | None, Output(help="write the rows (.csv, or .gpkg)")] = None,
     catalogue: CatalogueOpt = "catalogue.gpkg",
     as_json: JsonFlag = False,
 ) -> None:
@@ -195,7 +193,7 @@ def query(
 
 @catalogue_app.command("export")
 def export(
-    output: Annotated[Path, typer.Option("-o", "--output", help="the archive to write (.zip)")],
+    output: Annotated[Path, Output(help="the archive to write (.zip)")],
     fmt: Annotated[str, typer.Option("--format", "-f", help="dwc (Darwin Core Archive)")] = "dwc",
     config: Annotated[
         Path | None,
@@ -239,9 +237,7 @@ def report(
             help="catalogue.gpkg or postgresql://user@host:port/database",
         ),
     ],
-    output: Annotated[Path, typer.Option("-o", "--output", help="folder for report.html")] = Path(
-        "catalogue-report"
-    ),
+    output: Annotated[Path, Output(help="folder for report.html")] = Path("catalogue-report"),
     as_json: JsonFlag = False,
 ) -> None:
     """An HTML report of a catalogue: its surveys and, per label, the mean density per site
