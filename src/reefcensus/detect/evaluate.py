@@ -279,7 +279,12 @@ def validate_detections(
     detections: pd.DataFrame, truth: pd.DataFrame, *, labels_by_source: dict[str, list[str]]
 ) -> dict:
     """mAP@0.5 with PR curves and the ROC of truth-verified detections, counting for each
-    source (mosaic, image) only the labels detected there."""
+    source (mosaic, image) only the labels detected there.
+
+    ``by_label`` gives, per label, what the count of that label rests on at the detections'
+    own score threshold (they are scored as given): ``source``, ``detections``,
+    ``true_positives`` (matched a true box at IoU 0.5), ``false_positives``, ``truth`` (true
+    boxes) and ``false_negatives`` (true boxes no detection matched)."""
     keep_t = np.zeros(len(truth), bool)
     keep_d = np.zeros(len(detections), bool)
     for source, labels in labels_by_source.items():
@@ -289,6 +294,21 @@ def validate_detections(
     result = mean_average_precision(d, t)
     matched, found = match_detections(d, t)
     result["recall"] = float(found["detected"].mean()) if len(found) else float("nan")
+    by_label = {}
+    for source, labels in labels_by_source.items():
+        for label in labels:
+            dm = matched[(matched["source"] == source) & (matched["label"] == label)]
+            tm = found[(found["source"] == source) & (found["label"] == label)]
+            tp = int(dm["verified"].sum())
+            by_label[str(label)] = {
+                "source": source,
+                "detections": len(dm),
+                "true_positives": tp,
+                "false_positives": len(dm) - tp,
+                "truth": len(tm),
+                "false_negatives": int((~tm["detected"]).sum()),
+            }
+    result["by_label"] = by_label
     try:
         result["roc"] = roc_from_verified(matched["score"].to_numpy(), matched["verified"])
     except ValueError:

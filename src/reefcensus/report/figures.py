@@ -24,12 +24,64 @@ def read_decimated(raster_path, bands: list[int], *, max_pixels: int = 1000, mas
     return data, extent
 
 
+#: where a map's furniture goes: north arrow top left, scale bar bottom left, legend top right
+NORTH_ARROW_XY = (0.06, 0.94)
+
+
+def add_north_arrow(ax, *, xy: tuple[float, float] = NORTH_ARROW_XY) -> None:
+    """A small arrow labelled N pointing up the map: grid north, the survey CRS's y axis
+    (Northing), in axes coordinates so it stays put whatever the extent."""
+    import matplotlib.patheffects as pe
+
+    halo = [pe.withStroke(linewidth=2.5, foreground="white")]
+    ax.annotate(
+        "N",
+        xy=xy,
+        xytext=(xy[0], xy[1] - 0.11),
+        xycoords="axes fraction",
+        textcoords="axes fraction",
+        ha="center",
+        va="top",
+        fontsize=9,
+        fontweight="bold",
+        path_effects=halo,
+        arrowprops={"facecolor": "black", "edgecolor": "white", "width": 2.5, "headwidth": 8},
+        zorder=10,
+    )
+
+
+def decorate_map(ax, *, title: str | None = None) -> None:
+    """What makes a plot of the world frame a map: axes in metres (Easting, Northing) with
+    plain ticks, equal scale, a scale bar (matplotlib-scalebar; the survey CRS is always in
+    metres, :func:`reefcensus.survey.crs.parse_crs` checks it) and a north arrow."""
+    from matplotlib_scalebar.scalebar import ScaleBar
+
+    ax.set_xlabel("Easting (m)")
+    ax.set_ylabel("Northing (m)")
+    ax.set_aspect("equal")
+    ax.ticklabel_format(useOffset=False, style="plain")
+    ax.tick_params(axis="x", labelrotation=30)
+    ax.add_artist(
+        ScaleBar(
+            1.0,
+            "m",
+            location="lower left",
+            box_alpha=0.75,
+            length_fraction=0.25,
+            font_properties={"size": 8},
+        )
+    )
+    add_north_arrow(ax)
+    if title is not None:
+        ax.set_title(title)
+
+
 def plot_survey_overview(survey, path: str | PathLike[str], *, max_pixels: int = 1200) -> Path:
     """The vehicle track (image positions) over the mosaic, or over the DEM when there is no
     mosaic; the raster is read decimated, never whole.  Returns the PNG path."""
     plt = pyplot()
 
-    fig, ax = plt.subplots(figsize=(7, 6), dpi=120)
+    fig, ax = plt.subplots(figsize=(6, 5.4), dpi=110)
     raster = survey.mosaic_path or survey.dem_path
     if raster is not None:
         with open_raster(raster) as ds:
@@ -41,10 +93,10 @@ def plot_survey_overview(survey, path: str | PathLike[str], *, max_pixels: int =
             ax.imshow(rgb.clip(0, 1), extent=extent, interpolation="nearest")
         else:
             im = ax.imshow(data[0], extent=extent, cmap="viridis", interpolation="nearest")
-            fig.colorbar(im, ax=ax, label="elevation (m)")
+            fig.colorbar(im, ax=ax, label="elevation (m)", shrink=0.8)
     img = survey.images
     if len(img):
-        ax.plot(img["x"], img["y"], "-", color="white", lw=0.8, alpha=0.8)
+        ax.plot(img["x"], img["y"], "-", color="white", lw=0.8, alpha=0.8, label="vehicle track")
         sc = ax.scatter(
             img["x"],
             img["y"],
@@ -52,14 +104,14 @@ def plot_survey_overview(survey, path: str | PathLike[str], *, max_pixels: int =
             s=6,
             cmap="plasma",
             zorder=3,
+            label="image positions (colour: time)",
         )
-        fig.colorbar(sc, ax=ax, label="time since start (s)")
-    ax.set_xlabel("Easting (m)")
-    ax.set_ylabel("Northing (m)")
-    ax.set_title(f"{survey.name}: {len(img)} images")
-    ax.set_aspect("equal")
-    ax.ticklabel_format(useOffset=False, style="plain")
-    ax.tick_params(axis="x", labelrotation=30)
+        fig.colorbar(sc, ax=ax, label="time since start (s)", shrink=0.8)
+        ax.legend(loc="upper right", fontsize=7, framealpha=0.8)
+    decorate_map(
+        ax,
+        title=f"{survey.name}: {len(img)} images",
+    )
     return save_figure(fig, path)
 
 
@@ -150,6 +202,12 @@ def plot_hypotheses(hypotheses, path: str | PathLike[str]) -> Path:
         edgecolors="k",
         label=f"best: {int(b['abundance'])} individuals",
     )
+    from matplotlib.ticker import MaxNLocator
+
+    # whole numbers only; MaxNLocator falls back to fractions with < 2 integers in view
+    lo, hi = int(sh["abundance"].min()), int(sh["abundance"].max())
+    ax.set_xlim(lo - 1, hi + 1)
+    ax.xaxis.set_major_locator(MaxNLocator(integer=True))
     ax.set_xlabel("abundance (individuals)")
     ax.set_ylabel("hypothesis score (log-likelihood ratio)")
     ax.legend(loc="best")
@@ -185,22 +243,135 @@ def plot_abundance_posterior(pmf, meta: dict, path: str | PathLike[str], truth=N
     return save_figure(fig, path)
 
 
-def plot_raster(tif: Path, path: Path, title: str, label: str, points=None) -> Path:
-    """A single-band GeoTIFF as a map with a colour bar, optional points on top (PNG)."""
+def plot_raster(
+    tif: Path,
+    path: Path,
+    title: str,
+    label: str,
+    points=None,
+    *,
+    points_label: str = "points",
+    band: int = 1,
+) -> Path:
+    """One band of a GeoTIFF as a map with a colour bar (``label``: what and its unit), the
+    band's description after ``title`` (e.g. the quadrat size of a rugosity band), optional
+    points on top (``(n, 2)`` x, y, in the legend as ``points_label``), a scale bar and a
+    north arrow (PNG)."""
     plt = pyplot()
     import rasterio
 
     with rasterio.open(tif) as ds:
-        data = ds.read(1, masked=True)
+        data = ds.read(band, masked=True)
         b = ds.bounds
-    fig, ax = plt.subplots(figsize=(6, 5), dpi=100)
+        description = ds.descriptions[band - 1]
+    fig, ax = plt.subplots(figsize=(6, 5.2), dpi=100)
     im = ax.imshow(data, extent=(b.left, b.right, b.bottom, b.top), cmap="viridis")
     if points is not None and len(points):
-        ax.scatter(points[:, 0], points[:, 1], s=6, c="w", edgecolors="k", linewidths=0.3)
-    fig.colorbar(im, ax=ax, label=label)
-    ax.set_title(title)
-    ax.ticklabel_format(useOffset=False, style="plain")
-    ax.tick_params(axis="x", labelrotation=30)
+        ax.scatter(
+            points[:, 0],
+            points[:, 1],
+            s=8,
+            c="w",
+            edgecolors="k",
+            linewidths=0.4,
+            label=f"{points_label} ({len(points)})",
+        )
+        ax.legend(loc="upper right", fontsize=7, framealpha=0.8)
+    fig.colorbar(im, ax=ax, label=label, shrink=0.8)
+    decorate_map(
+        ax,
+        title=description
+        if description and description.startswith(title)
+        else (f"{title}: {description}" if description else title),
+    )
+    return save_figure(fig, path)
+
+
+def plot_quadrat_density(
+    quadrats,
+    path: str | PathLike[str],
+    *,
+    label: str,
+    background: str | PathLike[str] | None = None,
+    max_pixels: int = 800,
+) -> Path:
+    """Quadrats coloured by the density of ``label`` (individuals m⁻², colour bar from 0)
+    over the decimated mosaic in grey.
+
+    ``quadrats`` is a GeoDataFrame of the quadrat polygons with ``density_per_m2`` and
+    ``count``; quadrats with no individual are drawn too (density 0)."""
+    from matplotlib.colors import Normalize
+
+    plt = pyplot()
+    fig, ax = plt.subplots(figsize=(6, 5.2), dpi=100)
+    if background is not None:
+        data, extent = read_decimated(background, [1, 2, 3], max_pixels=max_pixels, masked=True)
+        grey = data.filled(0).astype(float).mean(axis=0)
+        top = max(1.0, float(np.percentile(grey, 99.5)))
+        ax.imshow(grey / top, extent=extent, cmap="gray", vmin=0, vmax=1, alpha=0.6)
+    dens = quadrats["density_per_m2"].to_numpy(float)
+    norm = Normalize(vmin=0, vmax=max(float(np.nanmax(dens)) if len(dens) else 0.0, 1e-9))
+    quadrats.plot(
+        column="density_per_m2",
+        ax=ax,
+        cmap="magma_r",
+        norm=norm,
+        alpha=0.8,
+        edgecolor="k",
+        linewidth=0.3,
+    )
+    sm = plt.cm.ScalarMappable(norm=norm, cmap="magma_r")
+    fig.colorbar(sm, ax=ax, label=f"{label} density (individuals m$^{{-2}}$)", shrink=0.8)
+    if len(quadrats):
+        side = float(np.sqrt(quadrats["area_m2"].iloc[0]))
+        size = f"{side:g} m quadrats"
+    else:
+        size = "no quadrats"
+    decorate_map(
+        ax,
+        title=f"{label}: density in {len(quadrats)} {size}",
+    )
+    return save_figure(fig, path)
+
+
+def plot_individuals_map(
+    localised,
+    individuals,
+    path: str | PathLike[str],
+    *,
+    mosaic_path: str | PathLike[str] | None = None,
+    max_pixels: int = 800,
+) -> Path:
+    """Localised detections (dots, ``status == 'hit'``) and the individuals they were
+    aggregated into (rings), one colour per label, over the decimated mosaic."""
+    plt = pyplot()
+    fig, ax = plt.subplots(figsize=(6, 5.4), dpi=100)
+    if mosaic_path is not None:
+        data, extent = read_decimated(mosaic_path, [1, 2, 3], max_pixels=max_pixels)
+        ax.imshow(np.moveaxis(data, 0, -1), extent=extent)
+    hit = localised[localised["status"] == "hit"]
+    colours = {"urchin": "cyan", "lobster": "orange"}
+    for label, g in hit.groupby("label"):
+        ax.scatter(
+            g["x"],
+            g["y"],
+            s=4,
+            alpha=0.5,
+            c=colours.get(str(label), "w"),
+            label=f"{label} detections ({len(g)})",
+        )
+    for label, g in individuals.groupby("label"):
+        ax.scatter(
+            g["x"],
+            g["y"],
+            s=30,
+            facecolors="none",
+            edgecolors=colours.get(str(label), "w"),
+            label=f"{label} individuals ({len(g)})",
+        )
+    if len(hit) or len(individuals):
+        ax.legend(loc="upper right", fontsize=7, framealpha=0.8)
+    decorate_map(ax, title="localised detections and individuals")
     return save_figure(fig, path)
 
 
@@ -243,7 +414,7 @@ def plot_detection_map(
     with the truth as open circles when given."""
     plt = pyplot()
     data, extent = read_decimated(mosaic_path, [1, 2, 3], max_pixels=max_pixels)
-    fig, ax = plt.subplots(figsize=(7, 6.5), dpi=120)
+    fig, ax = plt.subplots(figsize=(6, 5.6), dpi=110)
     ax.imshow(np.moveaxis(data, 0, -1), extent=extent, interpolation="nearest")
     colours = {"urchin": "yellow", "lobster": "cyan"}
     for label, g in detections.groupby("label"):
@@ -267,13 +438,12 @@ def plot_detection_map(
             linewidths=0.6,
             label=f"truth: {len(truth)}",
         )
-    ax.legend(loc="upper right", fontsize=8, framealpha=0.8)
-    ax.set_xlabel("Easting (m)")
-    ax.set_ylabel("Northing (m)")
-    ax.set_aspect("equal")
-    ax.ticklabel_format(useOffset=False, style="plain")
-    ax.tick_params(axis="x", labelrotation=30)
-    ax.set_title(title or f"{len(detections)} detections on {Path(mosaic_path).name}")
+    if len(detections) or (truth is not None and len(truth)):
+        ax.legend(loc="upper right", fontsize=7, framealpha=0.8)
+    decorate_map(
+        ax,
+        title=title or f"{len(detections)} detections on {Path(mosaic_path).name}",
+    )
     return save_figure(fig, path)
 
 
@@ -314,10 +484,13 @@ def plot_precision_recall(result: dict, path: str | PathLike[str]) -> Path:
     return save_figure(fig, path)
 
 
-def plot_iou_vs_cover(scores, path: str | PathLike[str], *, window: int = 10) -> Path:
+def plot_iou_vs_cover(
+    scores, path: str | PathLike[str], *, window: int = 10, low_cover: float | None = None
+) -> Path:
     """IoU per test tile against its true cover, with a ``window``-tile moving average and
-    its standard error band, one colour per model (thesis Fig. 6.8)."""
-    from reefcensus.segment.evaluate import LOW_COVER, moving_average
+    its standard error band, one colour per model (thesis Fig. 6.8); a dotted line at
+    ``low_cover`` (a fraction, e.g. :data:`reefcensus.segment.evaluate.LOW_COVER`) when given."""
+    from reefcensus.stats import moving_average
 
     plt = pyplot()
     fig, ax = plt.subplots(figsize=(6, 4.2), dpi=120)
@@ -334,7 +507,10 @@ def plot_iou_vs_cover(scores, path: str | PathLike[str], *, window: int = 10) ->
             alpha=0.2,
             lw=0,
         )
-    ax.axvline(LOW_COVER * 100, color="grey", ls=":", lw=0.8)
+    if low_cover is not None:
+        ax.axvline(
+            low_cover * 100, color="grey", ls=":", lw=0.8, label=f"{100 * low_cover:g} % cover"
+        )
     ax.set_xlabel("true cover in the tile (%)")
     ax.set_ylabel("IoU")
     ax.set_ylim(-0.02, 1.02)
@@ -352,22 +528,29 @@ def plot_cover_overlay(
     title: str = "predicted cover",
 ) -> Path:
     """The mosaic with the predicted mask (class 1) overlaid in magenta."""
+    from matplotlib.patches import Patch
+
     plt = pyplot()
     rgb, extent = read_decimated(mosaic_path, [1, 2, 3], max_pixels=max_pixels)
     with open_raster(mask_path, require_crs=False) as ds:
         m = ds.read(1, out_shape=rgb.shape[1:], resampling=Resampling.nearest)
-    fig, ax = plt.subplots(figsize=(7, 6.5), dpi=120)
+    fig, ax = plt.subplots(figsize=(6, 5.6), dpi=110)
     ax.imshow(np.moveaxis(rgb, 0, -1), extent=extent, interpolation="nearest")
     overlay = np.zeros((*m.shape, 4), np.float32)
     overlay[m == 1] = (1.0, 0.0, 1.0, 0.45)
     ax.imshow(overlay, extent=extent, interpolation="nearest")
     valid = m != 255
     cover = float((m[valid] == 1).mean()) if valid.any() else float("nan")
-    ax.set_title(f"{title}: {100 * cover:.1f} % of the surveyed area")
-    ax.set_xlabel("Easting (m)")
-    ax.set_ylabel("Northing (m)")
-    ax.ticklabel_format(useOffset=False, style="plain")
-    ax.tick_params(axis="x", labelrotation=30)
+    ax.legend(
+        handles=[Patch(facecolor=(1.0, 0.0, 1.0, 0.45), label="predicted cover (class 1)")],
+        loc="upper right",
+        fontsize=7,
+        framealpha=0.8,
+    )
+    decorate_map(
+        ax,
+        title=f"{title}: {100 * cover:.1f} % of the surveyed area",
+    )
     return save_figure(fig, path)
 
 

@@ -12,6 +12,9 @@ import pandas as pd
 
 from reefcensus.segment.data import Tile, TileReader, spatial_split
 from reefcensus.segment.train import SegmentConfig, Segmenter, iou, train_segmenter
+from reefcensus.stats import moving_average
+
+__all__ = ["LOW_COVER", "compare_models", "moving_average", "summarise", "tile_scores"]
 
 #: the cover below which the thesis found the W-Net better than the U-Net
 LOW_COVER = 0.065
@@ -33,21 +36,6 @@ def tile_scores(seg: Segmenter, tiles: list[Tile]) -> pd.DataFrame:
             }
         )
     return pd.DataFrame(rows)
-
-
-def moving_average(scores: pd.DataFrame, window: int = 10) -> pd.DataFrame:
-    """IoU against true cover: a ``window``-tile moving mean and standard error, tiles
-    ordered by cover (thesis Fig. 6.8)."""
-    s = scores.sort_values("cover", kind="stable").reset_index(drop=True)
-    roll = s["iou"].rolling(window, min_periods=max(2, window // 2), center=True)
-    return pd.DataFrame(
-        {
-            "cover": s["cover"],
-            "iou": s["iou"],
-            "iou_mean": roll.mean(),
-            "iou_se": roll.std() / np.sqrt(roll.count()),
-        }
-    )
 
 
 def summarise(scores: pd.DataFrame, low_cover: float = LOW_COVER) -> dict:
@@ -121,5 +109,5 @@ def compare_models(
 
         table.to_csv(out / "comparison.csv", index=False)
         scores.to_csv(out / "tile_scores.csv", index=False)
-        result["figure"] = plot_iou_vs_cover(scores, out / "iou_vs_cover.png")
+        result["figure"] = plot_iou_vs_cover(scores, out / "iou_vs_cover.png", low_cover=LOW_COVER)
     return result

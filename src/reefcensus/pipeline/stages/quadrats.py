@@ -31,6 +31,9 @@ def run(ctx: Context) -> dict:
     dens = pd.concat(tables, ignore_index=True) if tables else pd.DataFrame()
     ctx.write_csv(dens, ctx.out / "densities.csv")
     return {
+        "grid_m": ctx.config.quadrats.grid_m,
+        "valid_area_m2": float(valid.area),
+        "valid_area_from": str(raster),
         "quadrats": len(q),
         "rejected_quadrats": len(rejected),
         "density_mean": dens.groupby("label")["density_per_m2"].mean().to_dict()

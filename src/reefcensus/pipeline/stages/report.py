@@ -1,5 +1,6 @@
 """Stage ``report``: ``report.html`` with its PNG figures, from every stage's outputs and
-records (and, for simulated surveys, validation against the truth)."""
+records (and, for simulated surveys, validation against the truth), and ``pipeline.toml``,
+the run's settings that ``reefcensus run --config`` reads back."""
 
 from __future__ import annotations
 
@@ -13,7 +14,7 @@ VALIDATION_KEYS = ("validation", "validation_segment")
 def run(ctx: Context) -> dict:
     from reefcensus.pipeline.report import write_report
 
-    info: dict = {"report": str(write_report(ctx.out, ctx.survey, ctx.record))}
+    info: dict = {"report": str(write_report(ctx.out, ctx.survey, ctx.record, base=ctx.base))}
     info.update({k: ctx.record[k] for k in VALIDATION_KEYS if k in ctx.record})
     return info
 
@@ -33,5 +34,5 @@ STAGE = Stage(
         "segment",
         "export",
     ),
-    outputs=("report.html",),
+    outputs=("report.html", "pipeline.toml"),
 )
