@@ -315,3 +315,187 @@ def test_a_shortened_detections_file_is_not_resumed(world, tmp_path):
     assert st["complexity"]["resumed"] is True
     assert len(pd.read_parquet(out / "localised.parquet")) == n // 2
     assert st["aggregate"]["rows_in"] == n // 2
+
+
+def test_report_pipeline_toml_repeats_the_run(serial_run):
+    """The settings written beside the report read back as the run's own (issue 17: a reader
+    can repeat the analysis from the page)."""
+    from reefcensus.pipeline.run import load_pipeline_config
+
+    out, record = serial_run
+    cfg, _ = load_pipeline_config(out / "pipeline.toml")
+    assert cfg.model_dump(mode="json") == record["config"]
+    page = (out / "report.html").read_text()
+    assert "--config pipeline.toml" in page and "href='pipeline.toml'" in page
+
+
+def test_report_gives_methods_intervals_and_caveats(detector_run):
+    """Every abundance has an interval, computed as the page says; densities have CIs; the
+    caveats name what was set aside; the methods hold the settings that made the counts."""
+    import html as html_lib
+    import re
+
+    from reefcensus.stats import mean_interval
+
+    out, record = detector_run
+    page = html_lib.unescape(re.sub(r"<[^>]+>", "", (out / "report.html").read_text()))
+    run = json.loads((out / "run.json").read_text())
+    cfg = record["config"]
+    # methods and parameters
+    for text in (
+        "Methods and parameters",
+        f"score threshold: {cfg['detections']['score_threshold']:g}",
+        "EPSG:32755",
+        str(record["stages"]["detections"]["checkpoint"]),
+        f"{cfg['quadrats']['grid_m']:g} m squares",
+        f"detections within {cfg['aggregate']['stationary_radius_m']:g} m are one",
+        run["versions"]["numpy"],
+    ):
+        assert text in page, text
+    area = record["stages"]["quadrats"]["valid_area_m2"]
+    assert f"{area:.1f} m²" in page
+    # urchins (stationary, in the mosaic): the detector's measured rates say what it means
+    m = run["validation"]["by_label"]["urchin"]
+    assert m["true_positives"] + m["false_positives"] == m["detections"]
+    assert f"found {m['true_positives']} of {m['truth']} true individuals" in page
+    if m["true_positives"] == 0:  # the tiny world's detector finds no real urchin
+        assert f"matched none of the {m['truth']} true urchins" in page
+    for s in record["summary"].values():
+        if s["method"] != "stationary":  # exact: no interval of its own, so the count's
+            assert "exact Poisson 95 % interval of the count" in page
+            assert f"σ² {cfg['aggregate']['sigma2_m2_per_s']:g} m² s⁻¹" in page
+    assert "<td class='n'>–</td>" not in (out / "report.html").read_text()
+    # density: the t interval of the quadrat densities
+    d = pd.read_csv(out / "densities.csv")
+    r = mean_interval(d.loc[d["label"] == "urchin", "density_per_m2"])
+    assert f"{r['low']:.3f} – {r['high']:.3f}" in page
+    for label in d["label"].unique():
+        assert f"fig_density_{label}.png" in page and (out / f"fig_density_{label}.png").exists()
+    # caveats: the rejected urchins in raw images, in plain words, with their number
+    rej = pd.read_csv(out / "detections_rejected.csv")
+    n_urchin_images = int(((rej["label"] == "urchin") & (rej["source"] == "image")).sum())
+    if n_urchin_images:
+        assert f"{n_urchin_images} urchin detections in the raw images were set aside" in page
+    assert "bundled 'demo' checkpoint, trained on simulated surveys" in page
+    assert "recall" in page and "precision" in page
+
+
+CHROMIUM = "/usr/bin/chromium"
+
+
+@pytest.mark.parametrize("which", ["serial_run", "detector_run"])
+def test_report_in_a_real_browser(which, request):
+    """The report in headless Chromium, served over HTTP: no console error, every image
+    loads, every link resolves, every figure has a caption, and the page fits a 420 px
+    phone screen without scrolling sideways."""
+    import shutil
+    import threading
+    from functools import partial
+    from http.server import SimpleHTTPRequestHandler, ThreadingHTTPServer
+
+    chromium = shutil.which("chromium") or CHROMIUM
+    if not Path(chromium).exists():
+        pytest.skip("Debian chromium is not installed (make test installs it where it can)")
+    pytest.importorskip("playwright")
+    from playwright.sync_api import sync_playwright
+
+    out, _ = request.getfixturevalue(which)
+
+    class Quiet(SimpleHTTPRequestHandler):
+        def log_message(self, *args):
+            pass
+
+    httpd = ThreadingHTTPServer(("127.0.0.1", 0), partial(Quiet, directory=str(out)))
+    threading.Thread(target=httpd.serve_forever, args=(0.05,), daemon=True).start()
+    url = f"http://127.0.0.1:{httpd.server_address[1]}/report.html"
+    errors: list[str] = []
+    try:
+        with sync_playwright() as p:
+            browser = p.chromium.launch(
+                executable_path=chromium, args=["--headless", "--no-sandbox", "--disable-gpu"]
+            )
+            page = browser.new_context(viewport={"width": 420, "height": 800}).new_page()
+            page.on("console", lambda m: errors.append(m.text) if m.type == "error" else None)
+            page.on("pageerror", lambda e: errors.append(str(e)))
+            page.on("response", lambda r: errors.append(r.url) if r.status >= 400 else None)
+            page.on("requestfailed", lambda r: errors.append(r.url))
+            page.goto(url, wait_until="load")
+            widths = page.evaluate(
+                "[document.body.scrollWidth, document.documentElement.scrollWidth]"
+            )
+            images = page.evaluate(
+                "[...document.images].map(i => [i.getAttribute('src'), i.naturalWidth,"
+                " !!i.closest('figure'), i.closest('figure') &&"
+                " (i.closest('figure').querySelector('figcaption') || {}).textContent])"
+            )
+            links = page.evaluate("[...document.links].map(a => a.getAttribute('href'))")
+            figures = page.evaluate(
+                "[...document.querySelectorAll('figure')].map(f =>"
+                " (f.querySelector('figcaption') || {textContent: ''}).textContent.trim())"
+            )
+            viewport = page.evaluate(
+                "document.querySelector('meta[name=viewport]').getAttribute('content')"
+            )
+            status = {h: page.request.get(url.rsplit("/", 1)[0] + "/" + h).status for h in links}
+            browser.close()
+    finally:
+        httpd.shutdown()
+        httpd.server_close()
+    assert errors == []
+    assert widths[0] <= 420 and widths[1] <= 420, widths
+    assert "width=device-width" in viewport
+    assert len(images) >= 8
+    assert [src for src, w, in_fig, cap in images if w == 0 or not in_fig or not cap] == []
+    assert figures and all(figures)
+    assert all(not h.startswith(("/", "http", "file:")) for h in links)  # relative links
+    assert {h: s for h, s in status.items() if s != 200} == {}
+    on_disk = {p.name for p in out.iterdir() if p.is_file()}
+    assert on_disk <= set(links), on_disk - set(links)  # every output file is linked
+    for name in ("quadrats.gpkg", "densities.csv", "complexity.tif", "individuals.gpkg"):
+        assert name in links
+
+
+def test_report_corrects_a_mosaic_count_by_the_measured_rates():
+    """A label counted in the mosaic with a measured precision and recall gets the corrected
+    estimate and interval of reefcensus.stats.corrected_count; the bayes label keeps its
+    posterior interval; a label nobody measured gets the count's Poisson interval."""
+    from reefcensus.pipeline.report import abundance_rows
+    from reefcensus.stats import corrected_count, poisson_interval
+
+    record = {
+        "stages": {
+            "aggregate": {
+                "by_label": {
+                    "urchin": {"method": "stationary", "abundance": 49},
+                    "lobster": {
+                        "method": "bayes",
+                        "abundance": 7,
+                        "abundance_mean": 7.3,
+                        "abundance_low_95": 6,
+                        "abundance_high_95": 10,
+                    },
+                    "clam": {"method": "stationary", "abundance": 10},
+                }
+            }
+        }
+    }
+    measured = {
+        "urchin": {
+            "source": "mosaic",
+            "detections": 51,
+            "true_positives": 46,
+            "false_positives": 5,
+            "truth": 50,
+            "false_negatives": 4,
+        }
+    }
+    rows = {r["label"]: r for r in abundance_rows(record, {"by_label": measured}, 100.0, 0)}
+    c = corrected_count(49, true_positives=46, false_positives=5, false_negatives=4, seed=0)
+    u = rows["urchin"]
+    assert (u["estimate"], u["low"], u["high"]) == (c["estimate"], c["low"], c["high"])
+    assert u["estimate"] == pytest.approx(49 * (46 / 51) / (46 / 50))
+    assert u["low"] <= 50 <= u["high"]  # the simulated truth behind these numbers
+    assert u["density"] == pytest.approx(u["estimate"] / 100.0)
+    assert (rows["lobster"]["low"], rows["lobster"]["high"]) == (6.0, 10.0)
+    assert (rows["clam"]["low"], rows["clam"]["high"]) == poisson_interval(10)
+    assert "Poisson" in rows["clam"]["how"] and "precision 0.902" in u["how"]

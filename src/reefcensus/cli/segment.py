@@ -177,7 +177,7 @@ def evaluate(
 ) -> None:
     """IoU of every tile against the truth, and IoU against cover (thesis Fig. 6.8)."""
     from reefcensus.segment.data import TileReader
-    from reefcensus.segment.evaluate import summarise, tile_scores
+    from reefcensus.segment.evaluate import LOW_COVER, summarise, tile_scores
     from reefcensus.segment.train import Segmenter
 
     seg = Segmenter.load(checkpoint)
@@ -191,7 +191,7 @@ def evaluate(
     if plot is not None:
         from reefcensus.report.figures import plot_iou_vs_cover
 
-        result["plot"] = str(plot_iou_vs_cover(scores, plot))
+        result["plot"] = str(plot_iou_vs_cover(scores, plot, low_cover=LOW_COVER))
     _emit(
         result,
         as_json,

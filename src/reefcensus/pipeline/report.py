@@ -182,12 +182,18 @@ def abundance_rows(
             )
         else:
             lo, hi = poisson_interval(n)
+            if m is not None and m["truth"] and not m["true_positives"]:
+                why = (
+                    f"the detector matched none of the {m['truth']} true {label}s, so the "
+                    "count cannot be corrected and says little about how many there are"
+                )
+            else:
+                why = "missed and false detections are not corrected, no verified set measured them"
             row.update(
                 estimate=float(n),
                 low=lo,
                 high=hi,
-                how="exact Poisson 95 % interval of the count (sampling variation only: "
-                "missed and false detections are not corrected, no verified set measured them)",
+                how=f"exact Poisson 95 % interval of the count (sampling variation only: {why})",
             )
         if area_m2:
             row["density"] = row["estimate"] / area_m2
@@ -504,6 +510,8 @@ def write_report(out: Path, survey, record: dict, *, base: Path | None = None) -
     page = (
         '<!doctype html><html lang="en"><head><meta charset="utf-8">\n'
         '<meta name="viewport" content="width=device-width, initial-scale=1">\n'
+        # no favicon: a browser would ask the server for /favicon.ico and log a 404
+        '<link rel="icon" href="data:,">\n'
         f"<title>reefcensus report: {_e(survey.name)}</title>\n<style>{_STYLE}</style>\n"
         f"</head><body><h1>{_e(survey.name)}</h1>\n" + "\n".join(body) + "\n</body></html>\n"
     )
