@@ -41,7 +41,7 @@ def test_a_map_has_units_a_true_scale_bar_and_a_north_arrow(tmp_path):
     fig = captured["fig"]
     ax = fig.axes[0]
     assert (ax.get_xlabel(), ax.get_ylabel()) == ("Easting (m)", "Northing (m)")
-    assert ax.get_title() == "urchin: density in 2 2 m quadrats"
+    assert ax.get_title() == "urchin: density in 2 quadrats of 2 m"
     bars = [a for a in ax.artists if isinstance(a, ScaleBar)]
     assert len(bars) == 1 and bars[0].dx == 1.0 and bars[0].units == "m"  # 1 CRS unit = 1 m
     arrows = [t for t in ax.texts if t.get_text() == "N" and getattr(t, "arrow_patch", None)]

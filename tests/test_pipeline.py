@@ -365,6 +365,8 @@ def test_report_gives_methods_intervals_and_caveats(detector_run):
             assert "exact Poisson 95 % interval of the count" in page
             assert f"σ² {cfg['aggregate']['sigma2_m2_per_s']:g} m² s⁻¹" in page
     assert "<td class='n'>–</td>" not in (out / "report.html").read_text()
+    assert set(run["abundance"]) == set(record["summary"])  # and the same in run.json
+    assert all(a["low"] <= a["count"] <= a["high"] for a in run["abundance"].values())
     # density: the t interval of the quadrat densities
     d = pd.read_csv(out / "densities.csv")
     r = mean_interval(d.loc[d["label"] == "urchin", "density_per_m2"])

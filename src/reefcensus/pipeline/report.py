@@ -434,6 +434,10 @@ def write_report(out: Path, survey, record: dict, *, base: Path | None = None) -
     seg_line = _segment_figures(out, survey, record, figs, maps)
 
     rows = abundance_rows(record, validation, facts.get("area_m2"), seed)
+    record["abundance"] = {
+        r["label"]: {k: r[k] for k in ("method", "count", "estimate", "low", "high", "how")}
+        for r in rows
+    }
     truth = _truth_counts(Path(record["survey"]).parent)
     post_path = out / "abundance_posterior.csv"
     if post_path.exists():
@@ -557,15 +561,7 @@ def _summary_html(facts: dict, rows: list[dict], truth: dict) -> str:
 
 def _abundance_html(rows: list[dict], truth: dict) -> str:
     table = _table(
-        [
-            "label",
-            "method",
-            "individuals counted",
-            "estimate",
-            "95 % interval",
-            "truth (simulated)",
-            "how the interval was computed",
-        ],
+        ["label", "method", "counted", "estimate", "95 % interval", "truth (simulated)"],
         [
             [
                 r["label"],
@@ -574,13 +570,21 @@ def _abundance_html(rows: list[dict], truth: dict) -> str:
                 f"{r['estimate']:.1f}",
                 _interval(r["low"], r["high"]),
                 truth.get(r["label"], "–"),
-                r["how"] + (f"; {r['note']}" if r.get("note") else ""),
             ]
             for r in rows
         ],
         numeric={2, 3, 4, 5},
     )
-    return f"<h2 id='abundance'>Abundance</h2>{table}"
+    how = "".join(
+        f"<li><b>{_e(r['label'])}</b>: {_e(r['how'])}"
+        + (f"; {_e(r['note'])}" if r.get("note") else "")
+        + ".</li>"
+        for r in rows
+    )
+    return (
+        f"<h2 id='abundance'>Abundance</h2>{table}"
+        f"<p>How each estimate and interval was computed:</p><ul>{how}</ul>"
+    )
 
 
 def _meaning_html(validation, rows, record, threshold) -> str:

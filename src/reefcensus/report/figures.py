@@ -24,6 +24,10 @@ def read_decimated(raster_path, bands: list[int], *, max_pixels: int = 1000, mas
     return data, extent
 
 
+#: every map's size: 600 x 552 px, which a 420 px phone screen shows with 10 pt text still
+#: readable (a larger figure in inches would shrink its text further)
+MAP_SIZE_IN, MAP_DPI = (5.0, 4.6), 120
+
 #: where a map's furniture goes: north arrow top left, scale bar bottom left, legend top right
 NORTH_ARROW_XY = (0.06, 0.94)
 
@@ -81,7 +85,7 @@ def plot_survey_overview(survey, path: str | PathLike[str], *, max_pixels: int =
     mosaic; the raster is read decimated, never whole.  Returns the PNG path."""
     plt = pyplot()
 
-    fig, ax = plt.subplots(figsize=(6, 5.4), dpi=110)
+    fig, ax = plt.subplots(figsize=MAP_SIZE_IN, dpi=MAP_DPI)
     raster = survey.mosaic_path or survey.dem_path
     if raster is not None:
         with open_raster(raster) as ds:
@@ -264,7 +268,7 @@ def plot_raster(
         data = ds.read(band, masked=True)
         b = ds.bounds
         description = ds.descriptions[band - 1]
-    fig, ax = plt.subplots(figsize=(6, 5.2), dpi=100)
+    fig, ax = plt.subplots(figsize=MAP_SIZE_IN, dpi=MAP_DPI)
     im = ax.imshow(data, extent=(b.left, b.right, b.bottom, b.top), cmap="viridis")
     if points is not None and len(points):
         ax.scatter(
@@ -303,7 +307,7 @@ def plot_quadrat_density(
     from matplotlib.colors import Normalize
 
     plt = pyplot()
-    fig, ax = plt.subplots(figsize=(6, 5.2), dpi=100)
+    fig, ax = plt.subplots(figsize=MAP_SIZE_IN, dpi=MAP_DPI)
     if background is not None:
         data, extent = read_decimated(background, [1, 2, 3], max_pixels=max_pixels, masked=True)
         grey = data.filled(0).astype(float).mean(axis=0)
@@ -324,13 +328,10 @@ def plot_quadrat_density(
     fig.colorbar(sm, ax=ax, label=f"{label} density (individuals m$^{{-2}}$)", shrink=0.8)
     if len(quadrats):
         side = float(np.sqrt(quadrats["area_m2"].iloc[0]))
-        size = f"{side:g} m quadrats"
+        size = f"{len(quadrats)} quadrats of {side:g} m"
     else:
         size = "no quadrats"
-    decorate_map(
-        ax,
-        title=f"{label}: density in {len(quadrats)} {size}",
-    )
+    decorate_map(ax, title=f"{label}: density in {size}")
     return save_figure(fig, path)
 
 
@@ -345,7 +346,7 @@ def plot_individuals_map(
     """Localised detections (dots, ``status == 'hit'``) and the individuals they were
     aggregated into (rings), one colour per label, over the decimated mosaic."""
     plt = pyplot()
-    fig, ax = plt.subplots(figsize=(6, 5.4), dpi=100)
+    fig, ax = plt.subplots(figsize=MAP_SIZE_IN, dpi=MAP_DPI)
     if mosaic_path is not None:
         data, extent = read_decimated(mosaic_path, [1, 2, 3], max_pixels=max_pixels)
         ax.imshow(np.moveaxis(data, 0, -1), extent=extent)
@@ -414,7 +415,7 @@ def plot_detection_map(
     with the truth as open circles when given."""
     plt = pyplot()
     data, extent = read_decimated(mosaic_path, [1, 2, 3], max_pixels=max_pixels)
-    fig, ax = plt.subplots(figsize=(6, 5.6), dpi=110)
+    fig, ax = plt.subplots(figsize=MAP_SIZE_IN, dpi=MAP_DPI)
     ax.imshow(np.moveaxis(data, 0, -1), extent=extent, interpolation="nearest")
     colours = {"urchin": "yellow", "lobster": "cyan"}
     for label, g in detections.groupby("label"):
@@ -534,7 +535,7 @@ def plot_cover_overlay(
     rgb, extent = read_decimated(mosaic_path, [1, 2, 3], max_pixels=max_pixels)
     with open_raster(mask_path, require_crs=False) as ds:
         m = ds.read(1, out_shape=rgb.shape[1:], resampling=Resampling.nearest)
-    fig, ax = plt.subplots(figsize=(6, 5.6), dpi=110)
+    fig, ax = plt.subplots(figsize=MAP_SIZE_IN, dpi=MAP_DPI)
     ax.imshow(np.moveaxis(rgb, 0, -1), extent=extent, interpolation="nearest")
     overlay = np.zeros((*m.shape, 4), np.float32)
     overlay[m == 1] = (1.0, 0.0, 1.0, 0.45)

@@ -7,8 +7,9 @@ from __future__ import annotations
 from reefcensus.pipeline.stage import Context, Stage
 
 #: what the report adds to the run record (kept in its stage record, so a resumed report
-#: still gives them to run.json)
-VALIDATION_KEYS = ("validation", "validation_segment")
+#: still gives them to run.json): the validation against a simulated truth and every label's
+#: abundance estimate with its 95 % interval and how it was computed
+VALIDATION_KEYS = ("validation", "validation_segment", "abundance")
 
 
 def run(ctx: Context) -> dict:
