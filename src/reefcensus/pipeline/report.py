@@ -313,27 +313,13 @@ def caveats(out: Path, survey, record: dict) -> list[str]:
             items.append(f"{n} navigation rows or images of the survey not used: {reason}.")
     for note in survey.notes:
         items.append(f"Survey: {note}.")
-    has_image_detections = bool(status) and "image" in set(
-        pd.read_parquet(out / "localised.parquet", columns=["source"])["source"]
-    )
-    if survey.mesh_path is None and has_image_detections:
-        items.append(
-            "The survey has no mesh: raw-image detections were placed on a flat seafloor at "
-            "the vehicle's altitude below it (a fallback; on a rugged reef positions can be "
-            "off by the relief)."
-        )
-    for label, s in st.get("aggregate", {}).get("by_label", {}).items():
-        if s.get("note"):
-            items.append(f"{label}: {s['note']} (a fallback).")
-    for source in (record, *st.values()):
-        for key in ("fallbacks", "notes"):
-            for note in source.get(key, []) if isinstance(source, dict) else []:
-                text = note if isinstance(note, str) else json.dumps(note, default=str)
-                if text not in items:
-                    items.append(text)
-    for name, info in st.items():
-        if "skipped" in info:
-            items.append(f"Stage {name} skipped: {info['skipped']}.")
+    # every fallback and skip the stages recorded (run.json's notes: {"stage", "note"})
+    for n in record.get("notes", []):
+        stage, note = n.get("stage", "?"), str(n.get("note", ""))
+        if note.startswith("skipped: "):
+            items.append(f"Stage {stage} skipped: {note.removeprefix('skipped: ')}.")
+        else:
+            items.append(f"Fallback in {stage}: {note}.")
     sdm = st.get("sdm", {})
     if sdm.get("n_dropped_no_covariates"):
         items.append(

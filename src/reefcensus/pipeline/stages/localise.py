@@ -17,9 +17,9 @@ from reefcensus.report.writers import write_geopackage
 
 
 def run(ctx: Context) -> dict:
-    from reefcensus.localise.localise import localise
     from reefcensus.localise.parallel import chunks_by_image
     from reefcensus.localise.raycast import make_raycaster
+    from reefcensus.localise.survey import localise
 
     survey, parts_dir, lc = ctx.survey, ctx.work, ctx.config.localise
     det = pd.read_parquet(ctx.out / "detections.parquet")
@@ -56,7 +56,14 @@ def run(ctx: Context) -> dict:
     ctx.write_parquet(loc, ctx.out / "localised.parquet")
     write_geopackage(loc, ctx.out / "localised.gpkg", "localised", survey.crs)
     counts = loc["status"].value_counts().to_dict()
+    notes = []
+    if survey.mesh_path is None and (det["source"] == "image").any():
+        notes.append(
+            "the survey has no mesh: detections in raw images were placed on a flat "
+            "seafloor at the vehicle's altitude (less accurate over rough reef)"
+        )
     return {
+        "notes": notes,
         "rows_in": len(det),
         "rows_out": int(counts.get("hit", 0)),
         "rejected": int(len(loc) - counts.get("hit", 0)),
