@@ -243,7 +243,7 @@ def detector_sentences(
         if row is not None and s.get("method") == "bayes" and "p_detect_mean" in s:
             lo, hi = s["p_detect_95"]
             text += (
-                f" A lobster is seen in several images, so this is a per-image rate: the "
+                f" A {label} is seen in several images, so this is a per-image rate: the "
                 f"abundance model learns its own detection probability P_D "
                 f"{s['p_detect_mean']:.2f} (95 % {lo:.2f}–{hi:.2f}) and false-alarm rate, and "
                 f"its interval {row['low']:.0f}–{row['high']:.0f} already allows for missed "
@@ -488,10 +488,10 @@ def write_report(out: Path, survey, record: dict, *, base: Path | None = None) -
         _abundance_html(rows, truth),
         _meaning_html(validation, rows, record, threshold),
         _density_html(dens_rows, rows, facts),
+        _caveats_html(caveats(out, survey, record)),
         _spatial_html(maps, quadrat_table),
         _habitat_html(record, seg_line),
         _validation_html(validation),
-        _caveats_html(caveats(out, survey, record)),
         _figures_html(figs),
         _methods_html(out, survey, record, facts, base),
         _stages_html(record),
@@ -749,8 +749,8 @@ def _methods_html(out: Path, survey, record: dict, facts: dict, base: Path | Non
             ("counted in the raw images", ", ".join(dc["image_labels"]) or "none"),
             (
                 "mosaic tiles / overlap (px)",
-                f"{dc.get('tile_size') or 'the checkpoint default'} / "
-                f"{dc.get('overlap_px') if dc.get('overlap_px') is not None else 'default'}",
+                f"{dst.get('mosaic', {}).get('tile_size', dc.get('tile_size'))} / "
+                f"{dst.get('mosaic', {}).get('overlap_px', dc.get('overlap_px'))}",
             ),
             ("detections kept / set aside", f"{dst.get('rows_out')} / {dst.get('rejected')}"),
         ]
