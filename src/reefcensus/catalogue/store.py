@@ -51,15 +51,6 @@ def _plain(v: Any) -> Any:
     return v
 
 
-def _t_interval(mean: float, se: float, n: int, level: float = 0.95) -> tuple[float, float]:
-    from scipy.stats import t
-
-    if n < 2 or not np.isfinite(se):
-        return (float("nan"), float("nan"))
-    half = float(t.ppf(0.5 + level / 2, n - 1)) * se
-    return (mean - half, mean + half)
-
-
 class Catalogue:
     """Surveys and their results in a GeoPackage or PostGIS database (see :meth:`open`)."""
 
@@ -391,23 +382,24 @@ class Catalogue:
     def density_summary(
         self, by: Sequence[str] = ("site", "year", "label"), *, level: float = 0.95
     ) -> pd.DataFrame:
-        """Mean density per group with its SE, n (quadrats) and t interval (``low, high``)."""
-        from reefcensus.analyse.quadrats import mean_se
+        """Mean density per group with its SE, n (quadrats) and t interval (``low, high``,
+        :func:`reefcensus.stats.mean_interval`), and the number of surveys in the group."""
+        from reefcensus.stats import mean_interval
 
         table = self.quadrat_table()
         cols = [*by, "mean", "n", "se", "low", "high", "surveys"]
-        if table.empty:
-            return pd.DataFrame(columns=cols)
-        out = mean_se(table, "density_per_m2", list(by))
-        surveys = table.groupby(list(by))["survey_id"].nunique().reset_index(name="surveys")
-        out = out.merge(surveys, on=list(by))
-        ci = [
-            _t_interval(m, se, int(n), level)
-            for m, se, n in zip(out["mean"], out["se"], out["n"], strict=True)
-        ]
-        out["low"] = [c[0] for c in ci]
-        out["high"] = [c[1] for c in ci]
-        return out[cols]
+        rows = []
+        if not table.empty:
+            for key, g in table.groupby(list(by), sort=True):
+                r = mean_interval(g["density_per_m2"].to_numpy(float), level)
+                rows.append(
+                    {
+                        **dict(zip(by, key, strict=True)),
+                        **{k: r[k] for k in ("mean", "n", "se", "low", "high")},
+                        "surveys": int(g["survey_id"].nunique()),
+                    }
+                )
+        return pd.DataFrame(rows, columns=cols)
 
     def individuals_within(
         self, polygon: BaseGeometry, *, crs: str | CRS | None = None, label: str | None = None
