@@ -16,6 +16,8 @@ from scipy.stats import pointbiserialr
 from sklearn.metrics import roc_auc_score
 from sklearn.model_selection import StratifiedKFold
 
+from reefcensus.errors import InputError
+
 
 def pseudo_absences(
     presences: ArrayLike,
@@ -52,9 +54,12 @@ def pseudo_absences(
             break
     pts = np.concatenate(out) if out else np.empty((0, 2))
     if len(pts) < n:
-        raise ValueError(
-            f"only {len(pts)} of {n} pseudo-absences fit the distance rules and "
-            "the valid area; relax min/max distance"
+        raise InputError(
+            None,
+            f"only {len(pts)} of {n} pseudo-absences fit {min_distance_m:g}-{max_distance_m:g} m "
+            "from the presences inside the valid area",
+            field="sdm.min_distance_m, sdm.max_distance_m",
+            expected="a smaller min_distance_m or max_distance_m for a small survey",
         )
     return pts[:n]
 
