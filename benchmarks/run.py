@@ -109,98 +109,218 @@ def peak_mb():  # VmHWM: this process's own high-water mark (ru_maxrss keeps the
     for line in open("/proc/self/status"):
         if line.startswith("VmHWM:"):
             return int(line.split()[1]) / 1024
-from reefcensus.survey.navigation import read_navigation
 import pandas as pd
+import pyarrow.csv
 floor = peak_mb()
+what, path = sys.argv[1], sys.argv[2]
 t0 = time.perf_counter()
-if sys.argv[2] == "reefcensus":
-    rows = len(read_navigation(sys.argv[1]).table)
-elif sys.argv[2] == "pandas":
-    opts = {"sep": r"\\s+", "skiprows": 3, "header": None} if sys.argv[1].endswith(".data") else {}
-    rows = len(pd.read_csv(sys.argv[1], **opts))
-else:
-    rows = 0
-print(json.dumps({"rows": rows, "peak_rss_mb": peak_mb(), "import_rss_mb": floor,
-                  "seconds": time.perf_counter() - t0}))
+out = {}
+if what == "read":
+    from reefcensus.survey.navigation import read_navigation
+    out["rows"] = len(read_navigation(path).table)
+elif what == "pandas":
+    opts = {"sep": r"\\s+", "skiprows": 3, "header": None} if path.endswith(".data") else {}
+    out["rows"] = len(pd.read_csv(path, **opts))
+elif what == "pyarrow":
+    out["rows"] = pyarrow.csv.read_csv(path).num_rows
+elif what == "inspect":
+    from reefcensus.survey.inspect import inspect_file
+    out["rows"] = inspect_file(path, show_progress=False)["rows"]
+elif what == "info":
+    from reefcensus.survey import load_survey
+    out["images"] = load_survey(path).info(show_progress=False)["images"]
+elif what == "localise":
+    from reefcensus.localise import localise
+    from reefcensus.report.writers import write_table
+    from reefcensus.survey import load_survey, read_annotations
+    survey = load_survey(path)
+    detections = read_annotations(sys.argv[3]).table
+    loc = localise(detections, survey)
+    write_table(loc, sys.argv[4], survey.crs, layer="localised")
+    out["detections"] = len(loc)
+    out["hits"] = int((loc["status"] == "hit").sum())
+out.update(peak_rss_mb=peak_mb(), import_rss_mb=floor, seconds=time.perf_counter() - t0)
+print(json.dumps(out))
 """
 
 
-def bench_navigation_memory() -> dict:
-    """Peak memory of reading a 10^6-row navigation file (oplab CSV and ACFR
-    ``stereo_pose_est.data``), each in a fresh process, against a bare ``pandas.read_csv`` of
-    the same file.  Target (issue 16): under 500 MB.  ``REEFCENSUS_BENCH_NAV_ROWS`` sets
-    the row count (10^7 takes minutes)."""
-    import os
+def _nav_child(*args: str) -> dict:
     import subprocess
     import sys
 
-    n = int(os.environ.get("REEFCENSUS_BENCH_NAV_ROWS", 1_000_000))
-    rng = np.random.default_rng(1)
-    t = 1.7e9 + np.arange(n) * 0.1
-    nav = {
-        "northing": rng.normal(0, 10, n).round(4),
-        "easting": rng.normal(0, 10, n).round(4),
-        "depth": (10 + rng.normal(0, 1, n)).round(4),
-        "roll": rng.normal(0, 0.02, n).round(5),
-        "pitch": rng.normal(0, 0.02, n).round(5),
-        "heading": rng.uniform(0, 2 * np.pi, n).round(5),
+    child = subprocess.run(
+        [sys.executable, "-c", _NAV_PEAK_CHILD, *args], capture_output=True, text=True
+    )
+    if child.returncode != 0:
+        return {"error": child.stderr.strip().splitlines()[-1:], "returncode": child.returncode}
+    return json.loads(child.stdout.strip().splitlines()[-1])
+
+
+def _write_csv(path: Path, columns: dict) -> None:
+    """A plain CSV (no quotes) through pyarrow's writer: 10^7 rows in seconds."""
+    import pyarrow as pa
+    import pyarrow.csv
+
+    pyarrow.csv.write_csv(
+        pa.table(columns),
+        path,
+        write_options=pyarrow.csv.WriteOptions(quoting_style="none", quoting_header="none"),
+    )
+
+
+def bench_navigation_memory() -> dict:
+    """Peak memory and time, each in a fresh process (``VmHWM``), of
+
+    - a long dive: an oplab vehicle navigation of 10^7 rows at 50 Hz (no image names) with
+      an image list (one image every 2 s) and 10^6 point detections: ``inspect`` of the
+      navigation, ``load_survey(...).info()``, and ``localise`` (flat seafloor, Parquet out);
+      against a bare ``pyarrow.csv.read_csv`` of the same navigation;
+    - per-image navigation files of 10^6 rows (oplab CSV and ACFR ``stereo_pose_est.data``)
+      read with ``read_navigation``, against a bare ``pandas.read_csv``.
+
+    Target (issue 16): under 500 MB.  ``REEFCENSUS_BENCH_NAV_ROWS``,
+    ``REEFCENSUS_BENCH_DETECTIONS`` and ``REEFCENSUS_BENCH_IMAGE_NAV_ROWS`` set the sizes."""
+    import os
+
+    n = int(os.environ.get("REEFCENSUS_BENCH_NAV_ROWS", 10_000_000))
+    n_det = int(os.environ.get("REEFCENSUS_BENCH_DETECTIONS", 1_000_000))
+    n_img_nav = int(os.environ.get("REEFCENSUS_BENCH_IMAGE_NAV_ROWS", 1_000_000))
+    out: dict = {
+        "name": "navigation_memory",
+        "navigation_rows": n,
+        "detections": n_det,
+        "target_peak_rss_mb": 500,
     }
-    out: dict = {"name": "navigation_memory", "rows": n, "target_peak_rss_mb": 500}
+    rng = np.random.default_rng(1)
     with tempfile.TemporaryDirectory() as tmp:
-        oplab = Path(tmp) / "nav.csv"
-        pd.DataFrame(
+        root = Path(tmp)
+        # ---- a long dive: 50 Hz vehicle navigation, an image every 2 s
+        t = 1.7e9 + np.arange(n) * 0.02
+        walk = np.cumsum(rng.normal(0, 0.01, (n, 2)), axis=0)
+        vehicle = root / "auv_ekf.csv"
+        _write_csv(
+            vehicle,
             {
-                "relative_path": [f"img_{i:07d}.png" for i in range(n)],
+                "timestamp": t.round(3),
+                "northing [m]": walk[:, 0].round(4),
+                "easting [m]": walk[:, 1].round(4),
+                "depth [m]": (10 + rng.normal(0, 0.1, n)).round(3),
+                "roll [deg]": rng.normal(0, 1, n).round(3),
+                "pitch [deg]": rng.normal(0, 1, n).round(3),
+                "heading [deg]": rng.uniform(0, 360, n).round(3),
+                "altitude [m]": (2 + rng.normal(0, 0.05, n)).round(3),
+                "latitude [deg]": np.full(n, -14.688),
+                "longitude [deg]": np.full(n, 145.448),
+            },
+        )
+        del walk
+        step = 100
+        image_t = t[step // 2 :: step]
+        n_img = len(image_t)
+        names = np.array([f"img_{i:07d}.jpg" for i in range(n_img)], dtype=object)
+        _write_csv(root / "images.csv", {"path": names, "timestamp": image_t.round(3)})
+        (root / "cam.json").write_text(
+            '{"camera_matrix": [[1000, 0, 999.5], [0, 1000, 749.5], [0, 0, 1]],'
+            ' "distortion_coefficients": [0, 0, 0, 0], "image_size": [2000, 1500]}'
+        )
+        survey = root / "survey.toml"
+        survey.write_text(
+            '[survey]\ncrs = "EPSG:32755"\norigin_latitude = -14.688\n'
+            'origin_longitude = 145.448\n[navigation]\npath = "auv_ekf.csv"\n'
+            'format = "oplab"\n[[cameras]]\nid = "down"\ncalibration = "cam.json"\n'
+            '[images]\nlist = "images.csv"\n'
+        )
+        det_img = rng.integers(0, n_img, n_det)
+        points = root / "detections.csv"
+        _write_csv(
+            points,
+            {
+                "image_id": np.array([f"img_{i:07d}" for i in det_img], dtype=object),
+                "u": rng.uniform(0, 1999, n_det).round(2),
+                "v": rng.uniform(0, 1499, n_det).round(2),
+                "label": np.full(n_det, "lobster", dtype=object),
+                "score": rng.uniform(0.3, 1, n_det).round(3),
+            },
+        )
+        del t, names, det_img
+        base = _nav_child("pyarrow", str(vehicle))
+        out["long_dive"] = {
+            "navigation_mb": vehicle.stat().st_size / 2**20,
+            "images": n_img,
+            "detections_mb": points.stat().st_size / 2**20,
+            "baseline": "pyarrow.csv.read_csv of the navigation, no validation",
+            "baseline_peak_rss_mb": base.get("peak_rss_mb"),
+            "baseline_seconds": base.get("seconds"),
+        }
+        for what, args in (
+            ("inspect", [str(vehicle)]),
+            ("info", [str(survey)]),
+            ("localise", [str(survey), str(points), str(root / "localised.parquet")]),
+        ):
+            run = _nav_child(what, *args)
+            if "peak_rss_mb" in run and base.get("peak_rss_mb"):
+                run["peak_ratio"] = run["peak_rss_mb"] / base["peak_rss_mb"]
+            out["long_dive"][what] = run
+        for p in (vehicle, points):
+            p.unlink()
+        # ---- per-image navigation (every row names an image)
+        m = n_img_nav
+        t = 1.7e9 + np.arange(m) * 0.1
+        nav = {
+            "northing": rng.normal(0, 10, m).round(4),
+            "easting": rng.normal(0, 10, m).round(4),
+            "depth": (10 + rng.normal(0, 1, m)).round(4),
+            "roll": rng.normal(0, 0.02, m).round(5),
+            "pitch": rng.normal(0, 0.02, m).round(5),
+            "heading": rng.uniform(0, 2 * np.pi, m).round(5),
+        }
+        oplab = root / "nav.csv"
+        _write_csv(
+            oplab,
+            {
+                "relative_path": np.array([f"img_{i:07d}.png" for i in range(m)], dtype=object),
                 "northing [m]": nav["northing"],
                 "easting [m]": nav["easting"],
                 "depth [m]": nav["depth"],
                 "roll [deg]": np.rad2deg(nav["roll"]).round(4),
                 "pitch [deg]": np.rad2deg(nav["pitch"]).round(4),
                 "heading [deg]": np.rad2deg(nav["heading"]).round(4),
-                "altitude [m]": 2.0,
+                "altitude [m]": np.full(m, 2.0),
                 "timestamp [s]": t.round(3),
-                "latitude [deg]": -14.688,
-                "longitude [deg]": 145.448,
-            }
-        ).to_csv(oplab, index=False)
-        acfr = Path(tmp) / "stereo_pose_est.data"
+                "latitude [deg]": np.full(m, -14.688),
+                "longitude [deg]": np.full(m, 145.448),
+            },
+        )
+        acfr = root / "stereo_pose_est.data"
         # three header lines (the pandas baseline skips them)
         acfr.write_text("% ACFR stereo pose\nORIGIN_LATITUDE -14.688\nORIGIN_LONGITUDE 145.448\n")
         with acfr.open("a") as fh:
             pd.DataFrame(
                 {
-                    "pose_id": np.arange(n),
+                    "pose_id": np.arange(m),
                     "timestamp": t.round(3),
                     "latitude": -14.688,
                     "longitude": 145.448,
                     **nav,
-                    "image": [f"L{i:07d}.png" for i in range(n)],
-                    "image_right": [f"R{i:07d}.png" for i in range(n)],
+                    "image": [f"L{i:07d}.png" for i in range(m)],
+                    "image_right": [f"R{i:07d}.png" for i in range(m)],
                     "altitude": 2.0,
                     "bounding_radius": 1.5,
                     "crossover": 0,
                 }
             ).to_csv(fh, sep=" ", header=False, index=False)
         for key, path in (("oplab_csv", oplab), ("acfr", acfr)):
-            runs = {}
-            for reader in ("none", "pandas", "reefcensus"):
-                child = subprocess.run(
-                    [sys.executable, "-c", _NAV_PEAK_CHILD, str(path), reader],
-                    capture_output=True,
-                    text=True,
-                    check=True,
-                )
-                runs[reader] = json.loads(child.stdout.strip().splitlines()[-1])
+            runs = {reader: _nav_child(reader, str(path)) for reader in ("pandas", "read")}
             out[key] = {
+                "rows": m,
                 "file_mb": path.stat().st_size / 2**20,
-                "import_only_peak_rss_mb": runs["none"]["peak_rss_mb"],
                 "baseline": "pandas.read_csv without validation",
-                "baseline_peak_rss_mb": runs["pandas"]["peak_rss_mb"],
-                "baseline_seconds": runs["pandas"]["seconds"],
-                "peak_rss_mb": runs["reefcensus"]["peak_rss_mb"],
-                "seconds": runs["reefcensus"]["seconds"],
-                "peak_ratio": runs["reefcensus"]["peak_rss_mb"] / runs["pandas"]["peak_rss_mb"],
+                "baseline_peak_rss_mb": runs["pandas"].get("peak_rss_mb"),
+                "baseline_seconds": runs["pandas"].get("seconds"),
+                **{k: runs["read"].get(k) for k in ("peak_rss_mb", "seconds", "error")},
             }
+            if out[key]["peak_rss_mb"] and out[key]["baseline_peak_rss_mb"]:
+                out[key]["peak_ratio"] = out[key]["peak_rss_mb"] / out[key]["baseline_peak_rss_mb"]
     return out
 
 

@@ -7,6 +7,8 @@ from reefcensus.survey.crs import WGS84, lonlat_to_world, parse_crs, transformer
 from reefcensus.survey.navigation import (
     Origin,
     interpolate_poses,
+    interpolate_poses_streamed,
+    iter_navigation,
     navigation_to_world,
     read_navigation,
 )
@@ -180,3 +182,90 @@ def test_extrapolation_when_asked():
     poses = interpolate_poses(_nav([0.0, 0.0]), np.array([-5.0, 15.0]), extrapolate=True)
     assert poses["x"].tolist() == [-5.0, 15.0]
     assert poses["y"].tolist() == [10.0, -30.0]
+
+
+# --------------------------------------------------------------------------- piece by piece
+VEHICLE_HEADER = (
+    "timestamp,northing [m],easting [m],depth [m],roll [deg],pitch [deg],heading [deg],"
+    "altitude [m],latitude [deg],longitude [deg]\n"
+)
+
+
+def _vehicle_rows(n: int, bad: dict[int, str]) -> str:
+    """n rows at 1 Hz (northing = 2 t, heading = t degrees); row i replaced by bad[i]."""
+    rows = []
+    for i in range(n):
+        rows.append(
+            bad.get(i, f"{1600000000 + i},{2.0 * i},0,10,0,0,{float(i % 360)},2,-14.688,145.448")
+        )
+    return VEHICLE_HEADER + "\n".join(rows) + "\n"
+
+
+def test_navigation_read_in_pieces_is_the_whole_file_read_at_once(write, monkeypatch):
+    from reefcensus.survey import tables
+
+    bad = {
+        10: "1600000010,abc,0,10,0,0,10,2,-14.688,145.448",  # line 12
+        55: '"1600000055",110,0,10,0,0,55,2,-14.688,145.448',  # quoted: the csv module path
+        120: "1600000120,240,0,10",  # line 122: too few cells
+        199: "1600000199,398,0,10,0,0,199,0,-14.688,145.448",  # altitude 0: no bottom lock
+    }
+    p = write("auv_ekf.csv", _vehicle_rows(200, bad))
+    whole = read_navigation(p)
+    assert whole.format == "oplab-vehicle" and len(whole.table) == 198
+    monkeypatch.setattr(tables, "CHUNK_BYTES", 300)  # about five rows a piece
+    pieces = list(iter_navigation(p))
+    assert len(pieces) > 30
+    pieced = read_navigation(p)
+    pd.testing.assert_frame_equal(pieced.table, whole.table)
+    # the same rejections, on the file's own lines
+    key = ["line", "field", "reason"]
+    assert sorted(map(tuple, pieced.rejected[key].astype(str).to_numpy())) == sorted(
+        map(tuple, whole.rejected[key].astype(str).to_numpy())
+    )
+    rej = pieced.rejected.set_index("line")
+    assert rej.loc[12, "field"] == "northing [m]" and "abc" in rej.loc[12, "reason"]
+    assert "4 cells" in rej.loc[122, "reason"]
+    assert pieced.table["northing"].iloc[-1] == 398.0
+    assert pieced.table["altitude_status"].iloc[-1] == "no_bottom_lock"
+
+
+def test_time_order_is_checked_across_pieces(write, monkeypatch):
+    from reefcensus.survey import tables
+
+    # row 150 (line 152) repeats the time of row 149: far from the first piece
+    rows = _vehicle_rows(200, {150: "1600000149,300,0,10,0,0,150,2,-14.688,145.448"})
+    monkeypatch.setattr(tables, "CHUNK_BYTES", 300)
+    with pytest.raises(InputError, match=r"line 152.*repeats 1600000149\.0 on line 151"):
+        read_navigation(write("auv_ekf.csv", rows))
+
+
+def test_streamed_interpolation_equals_interpolation_over_the_whole_table():
+    rng = np.random.default_rng(4)
+    n = 500
+    t = np.cumsum(rng.uniform(0.1, 1.0, n))
+    nav = pd.DataFrame(
+        {
+            "timestamp": t,
+            "x": rng.normal(0, 5, n),
+            "y": rng.normal(0, 5, n),
+            "z": -10 + rng.normal(0, 1, n),
+            "roll": rng.normal(0, 0.1, n),
+            "pitch": rng.normal(0, 0.1, n),
+            "heading": rng.uniform(0, 2 * np.pi, n),
+            "altitude": 2 + rng.normal(0, 0.1, n),
+        }
+    )
+    times = np.concatenate([rng.uniform(t[0], t[-1], 300), t[[0, 7, 8, 99, 100, -1]]])
+    pieces = [nav.iloc[a:b] for a, b in ((0, 1), (1, 8), (8, 100), (100, 101), (101, n))]
+    poses, placed, span = interpolate_poses_streamed(pieces, times)
+    assert placed.all() and span == (t[0], t[-1])
+    pd.testing.assert_frame_equal(poses, interpolate_poses(nav, times), rtol=0, atol=1e-12)
+    # outside the span: unplaced, or extrapolated from the end samples as over the whole table
+    outside = np.array([t[0] - 3.0, t[-1] + 2.0, 0.5 * (t[0] + t[1])])
+    poses, placed, _ = interpolate_poses_streamed(pieces, outside)
+    assert placed.tolist() == [False, False, True] and poses["x"].iloc[:2].isna().all()
+    poses, placed, _ = interpolate_poses_streamed(pieces, outside, extrapolate=True)
+    assert placed.all()
+    expected = interpolate_poses(nav, outside, extrapolate=True)
+    pd.testing.assert_frame_equal(poses, expected, rtol=0, atol=1e-12)

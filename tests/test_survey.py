@@ -150,3 +150,30 @@ def test_images_table_is_a_dataframe_with_no_nan_poses(demo_survey):
     s = load_survey(demo_survey)
     assert isinstance(s.images, pd.DataFrame)
     assert not s.images[["x", "y", "z", "roll", "pitch", "heading"]].isna().any().any()
+
+
+def test_long_navigation_is_read_in_pieces_with_the_same_poses(tmp_path, monkeypatch):
+    """With an image list the navigation is read a piece at a time and interpolated at the
+    image times only: the same images, poses and rejections as one whole read."""
+    from reefcensus.survey import tables
+
+    n = 300  # 1 Hz, x = t - 100 (m), heading 0.5 rad
+    nav = "timestamp,x,y,depth,roll,pitch,heading,altitude\n" + "".join(
+        f"{100 + i},{i},0,10,0,0,0.5,2\n" if i != 150 else "250,abc,0,10,0,0,0.5,2\n"
+        for i in range(n)
+    )
+    body = BASE.replace('format = "csv"', 'format = "csv"\nangles = "radians"')
+    images = "path,timestamp\n" + "".join(f"i{k}.jpg,{100 + 2.75 * k}\n" for k in range(120))
+    p = _write_survey(tmp_path, body + '[images]\nlist = "images.csv"\n', nav, images)
+    whole = load_survey(p)
+    monkeypatch.setattr(tables, "CHUNK_BYTES", 256)  # about ten rows a piece
+    pieced = load_survey(p)
+    pd.testing.assert_frame_equal(pieced.images, whole.images, rtol=0, atol=1e-9)
+    pd.testing.assert_frame_equal(pieced.rejected, whole.rejected)
+    # hand-computed truth: x = t - 100; images after t = 399 have no pose
+    assert len(whole.images) == 109  # 100 + 2.75 k <= 399
+    np.testing.assert_allclose(whole.images["x"], 2.75 * np.arange(109), atol=1e-9)
+    np.testing.assert_allclose(whole.images["heading"], 0.5, atol=1e-12)
+    reasons = pieced.rejected["reason"]
+    assert reasons.str.contains("abc").sum() == 1
+    assert reasons.str.startswith("no_pose").sum() == 11

@@ -6,13 +6,15 @@ from os import PathLike
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from reefcensus.errors import InputError
 from reefcensus.survey.annotations import READERS as ANNOTATION_READERS
 from reefcensus.survey.annotations import read_annotations, sniff_annotation_format
 from reefcensus.survey.calibration import read_calibration, sniff_calibration_format
 from reefcensus.survey.crs import parse_crs
 from reefcensus.survey.mesh import MESH_SUFFIXES, mesh_summary
-from reefcensus.survey.navigation import read_navigation, sniff_navigation_format
+from reefcensus.survey.navigation import NavigationReader, iter_navigation, sniff_navigation_format
 from reefcensus.survey.raster import RASTER_SUFFIXES, raster_summary
 from reefcensus.survey.tables import check_utf8_head
 
@@ -115,7 +117,7 @@ def inspect_file(
                 "angles": angles or "degrees",
                 "time_format": time_format or "auto",
             }
-        result = read_navigation(path, fmt, **options)
+        return {**out, **_navigation_summary(iter_navigation(path, fmt, **options))}
     elif kind == "calibration":
         parsed = parse_crs(crs, source=path, field="crs") if crs else None
         result = read_calibration(path, fmt, crs=parsed, image_size=image_size, require_size=False)
@@ -124,19 +126,7 @@ def inspect_file(
     out.update(format=result.format, rows=len(result.table), rejected=len(result.rejected))
     if len(result.rejected):
         out["rejected_examples"] = result.rejected.head(5).to_dict("records")
-    if kind == "navigation":
-        t = result.table["timestamp"]
-        out["time_span_s"] = [float(t.min()), float(t.max())] if len(t) else None
-        origin = result.meta.get("origin")
-        if origin is not None:
-            out["origin"] = {"latitude": origin.latitude, "longitude": origin.longitude}
-        if "time_format" in result.meta:
-            out["time_format"] = result.meta["time_format"]
-        if "altitude_status" in result.table:
-            lost = int((result.table["altitude_status"] == "no_bottom_lock").sum())
-            if lost:
-                out["altitude_no_bottom_lock"] = lost
-    elif kind == "calibration":
+    if kind == "calibration":
         out["cameras"] = [c.summary() for c in result.meta["cameras"]]
         for key in ("intrinsics", "missing", "georeferenced", "frame", "components"):
             if key in result.meta:
@@ -152,4 +142,30 @@ def inspect_file(
     else:
         out["labels"] = result.table["label"].value_counts().to_dict()
         out["images"] = int(result.table["image_id"].nunique())
+    return out
+
+
+def _navigation_summary(reader: NavigationReader) -> dict[str, Any]:
+    """The navigation part of :func:`inspect_file`, one piece of the file at a time."""
+    rows, lost = 0, 0
+    t_min, t_max = np.inf, -np.inf
+    for piece in reader:
+        rows += len(piece)
+        if len(piece):
+            t = piece["timestamp"].to_numpy(float)
+            t_min, t_max = min(t_min, float(t.min())), max(t_max, float(t.max()))
+        if "altitude_status" in piece:
+            lost += int((piece["altitude_status"] == "no_bottom_lock").sum())
+    rejected = reader.rejects.frame()
+    out: dict[str, Any] = {"format": reader.meta["format"], "rows": rows, "rejected": len(rejected)}
+    if len(rejected):
+        out["rejected_examples"] = rejected.head(5).to_dict("records")
+    out["time_span_s"] = [t_min, t_max] if rows else None
+    origin = reader.meta.get("origin")
+    if origin is not None:
+        out["origin"] = {"latitude": origin.latitude, "longitude": origin.longitude}
+    if "time_format" in reader.meta:
+        out["time_format"] = reader.meta["time_format"]
+    if lost:
+        out["altitude_no_bottom_lock"] = lost
     return out

@@ -14,6 +14,7 @@ seafloor, NaN when unknown) and optional image names (``image``, ``image_right``
 
 from __future__ import annotations
 
+from collections.abc import Iterable
 from dataclasses import dataclass
 from os import PathLike
 from pathlib import Path
@@ -38,10 +39,10 @@ from reefcensus.survey.tables import (
     Rejects,
     check_utf8_head,
     iso8601_seconds,
+    iter_csv_text,
+    iter_text_lines,
     numeric_columns,
-    read_csv_text,
     read_head,
-    read_text,
     reject_wrong_width,
     require_columns,
 )
@@ -122,8 +123,78 @@ def _check_time_order(path: str | PathLike[str], t: np.ndarray, lines: np.ndarra
         )
 
 
+class _TimeOrder:
+    """:func:`_check_time_order` over a file read piece by piece (the last kept sample of
+    one piece is checked against the first of the next)."""
+
+    def __init__(self, path: str | PathLike[str]) -> None:
+        self.path = path
+        self.last: tuple[float, int] | None = None
+
+    def check(self, t: np.ndarray, lines: np.ndarray) -> None:
+        if not len(t):
+            return
+        if self.last is not None:
+            t = np.concatenate([[self.last[0]], t])
+            lines = np.concatenate([[self.last[1]], lines])
+        _check_time_order(self.path, t, lines)
+        self.last = (float(t[-1]), int(lines[-1]))
+
+
+class NavigationReader:
+    """A navigation file read piece by piece (about :data:`~reefcensus.survey.tables.CHUNK_BYTES`
+    of the file each), so a 10^7-row file never sits in memory whole.
+
+    Iterating yields the validated pieces of the table :func:`read_navigation` returns (same
+    columns, rows in file order, time order checked across pieces); :attr:`rejects` collects
+    the rejected rows and :attr:`meta` (with ``format``) is complete once the pieces are
+    exhausted.  :meth:`read` joins them into the :class:`ReadResult`.
+    """
+
+    def __init__(self, path: str | PathLike[str], pieces, rejects: Rejects, meta: dict) -> None:
+        self.path = Path(path)
+        self._pieces = pieces
+        self.rejects = rejects
+        self.meta = meta
+
+    def __iter__(self):
+        return iter(self._pieces)
+
+    def read(self) -> ReadResult:
+        pieces = list(self)
+        full = [p for p in pieces if len(p)] or pieces[:1]
+        table = full[0] if len(full) == 1 else pd.concat(full, ignore_index=True)
+        meta = dict(self.meta)
+        fmt = meta.pop("format")
+        return ReadResult(table, self.rejects.frame(), "navigation", fmt, meta)
+
+
 # --------------------------------------------------------------------------- ACFR
 def read_acfr_navigation(path: str | PathLike[str]) -> ReadResult:
+    """ACFR ``stereo_pose_est.data`` (see :func:`iter_acfr_navigation`)."""
+    return iter_acfr_navigation(path).read()
+
+
+_ACFR_NAMES = [
+    "pose_id",
+    "timestamp",
+    "latitude",
+    "longitude",
+    "northing",
+    "easting",
+    "depth",
+    "roll",
+    "pitch",
+    "heading",
+    "image",
+    "image_right",
+    "altitude",
+    "bounding_radius",
+    "crossover",
+]
+
+
+def iter_acfr_navigation(path: str | PathLike[str]) -> NavigationReader:
     """ACFR ``stereo_pose_est.data``.
 
     Header lines start with ``%``; ``ORIGIN_LATITUDE`` / ``ORIGIN_LONGITUDE`` lines give the
@@ -135,76 +206,58 @@ def read_acfr_navigation(path: str | PathLike[str]) -> ReadResult:
     """
     path = Path(path)
     rejects = Rejects(path)
+    meta: dict[str, object] = {"format": "acfr-stereo-pose"}
+    return NavigationReader(path, _acfr_pieces(path, rejects, meta), rejects, meta)
+
+
+def _acfr_pieces(path: Path, rejects: Rejects, meta: dict[str, object]):
     origin: dict[str, float] = {}
-    rows: list[list[str]] = []
-    lines: list[int] = []
     width: int | None = None
-    text = read_text(path)
-    for n, raw in enumerate(text.splitlines(), start=1):
-        line = raw.strip()
-        if not line or line.startswith("%"):
-            continue
-        tokens = line.split()
-        key = tokens[0].upper()
-        if key in ("ORIGIN_LATITUDE", "ORIGIN_LONGITUDE"):
-            try:
-                origin[key] = float(tokens[1])
-            except (IndexError, ValueError):
-                raise InputError(
-                    path,
-                    f"cannot read {tokens[0]} value in {line!r}",
-                    line=n,
-                    field=tokens[0],
-                    expected="a number in degrees",
-                ) from None
-            continue
-        if width is None:
-            if len(tokens) not in (13, 15):
-                raise InputError(
-                    path,
-                    f"first data line has {len(tokens)} columns",
-                    line=n,
-                    expected="15 columns (or 13 in the older form)",
-                )
-            width = len(tokens)
-        if len(tokens) != width:
-            rejects.add(n, None, f"{len(tokens)} columns, expected {width} like the first row")
-            continue
-        rows.append(tokens)
-        lines.append(n)
+    order = _TimeOrder(path)
+    yielded = False
+    for first, text_lines in iter_text_lines(path):
+        rows: list[list[str]] = []
+        lines: list[int] = []
+        for n, raw in enumerate(text_lines, start=first):
+            line = raw.strip()
+            if not line or line.startswith("%"):
+                continue
+            tokens = line.split()
+            key = tokens[0].upper()
+            if key in ("ORIGIN_LATITUDE", "ORIGIN_LONGITUDE"):
+                try:
+                    origin[key] = float(tokens[1])
+                except (IndexError, ValueError):
+                    raise InputError(
+                        path,
+                        f"cannot read {tokens[0]} value in {line!r}",
+                        line=n,
+                        field=tokens[0],
+                        expected="a number in degrees",
+                    ) from None
+                continue
+            if width is None:
+                if len(tokens) not in (13, 15):
+                    raise InputError(
+                        path,
+                        f"first data line has {len(tokens)} columns",
+                        line=n,
+                        expected="15 columns (or 13 in the older form)",
+                    )
+                width = len(tokens)
+            if len(tokens) != width:
+                rejects.add(n, None, f"{len(tokens)} columns, expected {width} like the first row")
+                continue
+            rows.append(tokens)
+            lines.append(n)
+        if width is not None and rows:
+            yielded = True
+            yield _acfr_table(rows, lines, width, rejects, order)
     if width is None:
         raise InputError(path, "no data lines", expected="pose lines after the % header")
-    names15 = [
-        "pose_id",
-        "timestamp",
-        "latitude",
-        "longitude",
-        "northing",
-        "easting",
-        "depth",
-        "roll",
-        "pitch",
-        "heading",
-        "image",
-        "image_right",
-        "altitude",
-        "bounding_radius",
-        "crossover",
-    ]
-    names = names15 if width == 15 else [c for c in names15 if c not in ("latitude", "longitude")]
-    raw = pd.DataFrame(rows, columns=names, dtype="string")
-    line_arr = np.array(lines, dtype=int)
-    numeric = [c for c in names if c not in ("image", "image_right", "pose_id")]
-    values, keep = numeric_columns(
-        raw, {c: c for c in numeric}, line_arr, rejects, optional=frozenset({"altitude"})
-    )
-    values, keep = validate_fields(values, line_arr, rejects, keep=keep)
-    table = values.loc[keep].copy()
-    for c in ("pose_id", "image", "image_right"):
-        table[c] = raw.loc[keep, c].astype(str)
-    table = table.reset_index(drop=True)
-    _check_time_order(path, table["timestamp"].to_numpy(), line_arr[keep])
-    meta: dict[str, object] = {"columns": width, "attitude_convention": "acfr-camera-xyz"}
+    if not yielded:
+        yield _acfr_table([], [], width, rejects, order)
+    meta.update(columns=width, attitude_convention="acfr-camera-xyz")
     if origin:
         if len(origin) != 2:
             raise InputError(
@@ -217,66 +270,96 @@ def read_acfr_navigation(path: str | PathLike[str]) -> ReadResult:
         )
     elif width == 13:
         meta["origin"] = None
-    return ReadResult(table, rejects.frame(), "navigation", "acfr-stereo-pose", meta)
+
+
+def _acfr_table(
+    rows: list[list[str]], lines: list[int], width: int, rejects: Rejects, order: _TimeOrder
+) -> pd.DataFrame:
+    names = (
+        _ACFR_NAMES
+        if width == 15
+        else [c for c in _ACFR_NAMES if c not in ("latitude", "longitude")]
+    )
+    raw = pd.DataFrame(rows, columns=names, dtype="string")
+    line_arr = np.array(lines, dtype=int)
+    numeric = [c for c in names if c not in ("image", "image_right", "pose_id")]
+    values, keep = numeric_columns(
+        raw, {c: c for c in numeric}, line_arr, rejects, optional=frozenset({"altitude"})
+    )
+    values, keep = validate_fields(values, line_arr, rejects, keep=keep)
+    table = values.loc[keep].copy()
+    for c in ("pose_id", "image", "image_right"):
+        table[c] = raw.loc[keep, c].astype(str)
+    table = table.reset_index(drop=True)
+    order.check(table["timestamp"].to_numpy(), line_arr[keep])
+    return table
 
 
 # --------------------------------------------------------------------------- oplab
 def read_oplab_navigation(path: str | PathLike[str]) -> ReadResult:
+    """oplab navigation CSV (see :func:`iter_oplab_navigation`)."""
+    return iter_oplab_navigation(path).read()
+
+
+def iter_oplab_navigation(path: str | PathLike[str]) -> NavigationReader:
     """oplab navigation CSV: the per-image camera file (``relative_path``, ...,
     ``timestamp [s]``) or oplab-pipeline's vehicle navigation (``timestamp, northing [m],
     ..., longitude [deg], vehicle_std_x [m], ...``; format ``oplab-vehicle``, no images).
     Degrees; northing/easting from the origin."""
     rejects = Rejects(path)
-    raw = read_csv_text(path)
-    vehicle = "relative_path" not in raw.columns and "timestamp" in raw.columns
-    if vehicle:
-        require_columns(raw, path, OPLAB_VEHICLE_COLUMNS, "oplab vehicle navigation")
-    else:
-        require_columns(raw, path, OPLAB_COLUMNS, "oplab navigation")
-    keep = reject_wrong_width(raw, rejects)
-    mapping = {
-        "northing": "northing [m]",
-        "easting": "easting [m]",
-        "depth": "depth [m]",
-        "roll": "roll [deg]",
-        "pitch": "pitch [deg]",
-        "heading": "heading [deg]",
-        "altitude": "altitude [m]",
-        "timestamp": "timestamp" if vehicle else "timestamp [s]",
-        "latitude": "latitude [deg]",
-        "longitude": "longitude [deg]",
-    }
-    std = [c for c in raw.columns if c.startswith("vehicle_std_")] if vehicle else []
-    lines = raw["_line"].to_numpy()
-    values, ok = numeric_columns(
-        raw,
-        {**mapping, **{c: c for c in std}},
-        lines,
-        rejects,
-        optional=frozenset({"altitude", *std}),
-        keep=keep,
-    )
-    keep &= ok
-    for c in ("roll", "pitch", "heading"):
-        values[c] = np.deg2rad(values[c])
-    values, keep = validate_fields(values, lines, rejects, keep=keep, columns=mapping)
-    if not vehicle:
-        image = raw["relative_path"].fillna("")
-        for i in np.flatnonzero(keep & (image == "").to_numpy()):
-            rejects.add(int(lines[i]), "relative_path", "missing image path")
-            keep[i] = False
-    table = values.loc[keep].copy()
-    if not vehicle:
-        table["image"] = image[keep].astype(str)
-    table = table.reset_index(drop=True)
-    _check_time_order(path, table["timestamp"].to_numpy(), lines[keep])
-    return ReadResult(
-        table,
-        rejects.frame(),
-        "navigation",
-        "oplab-vehicle" if vehicle else "oplab",
-        {"attitude_convention": "zyx-body"},
-    )
+    meta: dict[str, object] = {"format": "oplab", "attitude_convention": "zyx-body"}
+    return NavigationReader(path, _oplab_pieces(path, rejects, meta), rejects, meta)
+
+
+def _oplab_pieces(path: str | PathLike[str], rejects: Rejects, meta: dict[str, object]):
+    order = _TimeOrder(path)
+    vehicle: bool | None = None
+    for raw in iter_csv_text(path):
+        if vehicle is None:
+            vehicle = "relative_path" not in raw.columns and "timestamp" in raw.columns
+            if vehicle:
+                require_columns(raw, path, OPLAB_VEHICLE_COLUMNS, "oplab vehicle navigation")
+                meta["format"] = "oplab-vehicle"
+            else:
+                require_columns(raw, path, OPLAB_COLUMNS, "oplab navigation")
+        keep = reject_wrong_width(raw, rejects)
+        mapping = {
+            "northing": "northing [m]",
+            "easting": "easting [m]",
+            "depth": "depth [m]",
+            "roll": "roll [deg]",
+            "pitch": "pitch [deg]",
+            "heading": "heading [deg]",
+            "altitude": "altitude [m]",
+            "timestamp": "timestamp" if vehicle else "timestamp [s]",
+            "latitude": "latitude [deg]",
+            "longitude": "longitude [deg]",
+        }
+        std = [c for c in raw.columns if c.startswith("vehicle_std_")] if vehicle else []
+        lines = raw["_line"].to_numpy()
+        values, ok = numeric_columns(
+            raw,
+            {**mapping, **{c: c for c in std}},
+            lines,
+            rejects,
+            optional=frozenset({"altitude", *std}),
+            keep=keep,
+        )
+        keep &= ok
+        for c in ("roll", "pitch", "heading"):
+            values[c] = np.deg2rad(values[c])
+        values, keep = validate_fields(values, lines, rejects, keep=keep, columns=mapping)
+        if not vehicle:
+            image = raw["relative_path"].fillna("")
+            for i in np.flatnonzero(keep & (image == "").to_numpy()):
+                rejects.add(int(lines[i]), "relative_path", "missing image path")
+                keep[i] = False
+        table = values.loc[keep].copy()
+        if not vehicle:
+            table["image"] = image[keep].astype(str)
+        table = table.reset_index(drop=True)
+        order.check(table["timestamp"].to_numpy(), lines[keep])
+        yield table
 
 
 # --------------------------------------------------------------------------- generic CSV
@@ -287,6 +370,17 @@ def read_csv_navigation(
     angles: Literal["degrees", "radians"] = "degrees",
     time_format: Literal["unix", "iso8601", "auto"] = "unix",
 ) -> ReadResult:
+    """A navigation CSV with a declared column mapping (see :func:`iter_csv_navigation`)."""
+    return iter_csv_navigation(path, columns=columns, angles=angles, time_format=time_format).read()
+
+
+def iter_csv_navigation(
+    path: str | PathLike[str],
+    *,
+    columns: dict[str, str] | None = None,
+    angles: Literal["degrees", "radians"] = "degrees",
+    time_format: Literal["unix", "iso8601", "auto"] = "unix",
+) -> NavigationReader:
     """A navigation CSV with a declared column mapping.
 
     Parameters
@@ -315,7 +409,22 @@ def read_csv_navigation(
         raise InputError(
             path, f"angles = {angles!r}", field="angles", expected="'degrees' or 'radians'"
         )
-    raw = read_csv_text(path)
+    rejects = Rejects(path)
+    meta: dict[str, object] = {
+        "format": "csv",
+        "attitude_convention": "zyx-body",
+        "angles": angles,
+        "time_format": time_format,
+    }
+    pieces = _csv_pieces(path, mapping, angles, time_format, rejects, meta)
+    return NavigationReader(path, pieces, rejects, meta)
+
+
+def _csv_header(
+    path: str | PathLike[str], raw: pd.DataFrame, mapping: dict[str, str]
+) -> tuple[dict[str, str], tuple[str, str], str, list[str]]:
+    """``present`` (field: column), the position pair, the vertical field and the needed
+    fields, from the first piece's header."""
     present = {f: mapping.get(f, f) for f in CSV_FIELDS if mapping.get(f, f) in raw.columns}
     for f, col in mapping.items():
         if col not in raw.columns:
@@ -348,57 +457,68 @@ def read_csv_navigation(
             line=1,
             expected="a column for each (map them with [navigation.columns])",
         )
-    rejects = Rejects(path)
-    keep = reject_wrong_width(raw, rejects)
-    lines = raw["_line"].to_numpy()
-    if time_format == "auto":
-        time_format = _guess_time_format(raw[present["timestamp"]])
-    numeric = {f: present[f] for f in needed if f != "timestamp"}
-    if "altitude" in present:
-        numeric["altitude"] = present["altitude"]
-    if time_format == "unix":
-        numeric["timestamp"] = present["timestamp"]
-    values, ok = numeric_columns(
-        raw, numeric, lines, rejects, optional=frozenset({"altitude"}), keep=keep
-    )
-    keep &= ok
-    if time_format == "iso8601":
-        text = raw[present["timestamp"]]
-        seconds = iso8601_seconds(text)
-        for i in np.flatnonzero(keep & np.isnan(seconds)):
-            rejects.add(
-                int(lines[i]), present["timestamp"], f"not an ISO 8601 time: {text.iloc[i]!r}"
-            )
-            keep[i] = False
-        values["timestamp"] = seconds
-    elif time_format != "unix":
-        raise InputError(
-            path,
-            f"time_format = {time_format!r}",
-            field="time_format",
-            expected="'unix' or 'iso8601'",
+    return present, position, vertical, needed
+
+
+def _csv_pieces(
+    path: str | PathLike[str],
+    mapping: dict[str, str],
+    angles: str,
+    time_format: str,
+    rejects: Rejects,
+    meta: dict[str, object],
+):
+    order = _TimeOrder(path)
+    header = None
+    for raw in iter_csv_text(path):
+        if header is None:
+            header = _csv_header(path, raw, mapping)
+            if time_format == "auto":
+                time_format = _guess_time_format(raw[header[0]["timestamp"]])
+                meta["time_format"] = time_format
+        present, _, vertical, needed = header
+        keep = reject_wrong_width(raw, rejects)
+        lines = raw["_line"].to_numpy()
+        numeric = {f: present[f] for f in needed if f != "timestamp"}
+        if "altitude" in present:
+            numeric["altitude"] = present["altitude"]
+        if time_format == "unix":
+            numeric["timestamp"] = present["timestamp"]
+        values, ok = numeric_columns(
+            raw, numeric, lines, rejects, optional=frozenset({"altitude"}), keep=keep
         )
-    if angles == "degrees":
-        for c in ("roll", "pitch", "heading"):
-            values[c] = np.deg2rad(values[c])
-    values, keep = validate_fields(values, lines, rejects, keep=keep, columns=present)
-    table = values.loc[keep].copy()
-    if vertical == "elevation":
-        table["z"] = table.pop("elevation")
-    if "altitude" not in table:
-        table["altitude"] = np.nan
-        table["altitude_status"] = "missing"
-    if "image" in present:
-        table["image"] = raw.loc[keep, present["image"]].fillna("").astype(str)
-    table = table.reset_index(drop=True)
-    _check_time_order(path, table["timestamp"].to_numpy(), lines[keep])
-    return ReadResult(
-        table,
-        rejects.frame(),
-        "navigation",
-        "csv",
-        {"attitude_convention": "zyx-body", "angles": angles, "time_format": time_format},
-    )
+        keep &= ok
+        if time_format == "iso8601":
+            text = raw[present["timestamp"]]
+            seconds = iso8601_seconds(text)
+            for i in np.flatnonzero(keep & np.isnan(seconds)):
+                rejects.add(
+                    int(lines[i]), present["timestamp"], f"not an ISO 8601 time: {text.iloc[i]!r}"
+                )
+                keep[i] = False
+            values["timestamp"] = seconds
+        elif time_format != "unix":
+            raise InputError(
+                path,
+                f"time_format = {time_format!r}",
+                field="time_format",
+                expected="'unix' or 'iso8601'",
+            )
+        if angles == "degrees":
+            for c in ("roll", "pitch", "heading"):
+                values[c] = np.deg2rad(values[c])
+        values, keep = validate_fields(values, lines, rejects, keep=keep, columns=present)
+        table = values.loc[keep].copy()
+        if vertical == "elevation":
+            table["z"] = table.pop("elevation")
+        if "altitude" not in table:
+            table["altitude"] = np.nan
+            table["altitude_status"] = "missing"
+        if "image" in present:
+            table["image"] = raw.loc[keep, present["image"]].fillna("").astype(str)
+        table = table.reset_index(drop=True)
+        order.check(table["timestamp"].to_numpy(), lines[keep])
+        yield table
 
 
 def _guess_time_format(cells: pd.Series) -> Literal["unix", "iso8601"]:
@@ -438,6 +558,11 @@ def sniff_navigation_format(path: str | PathLike[str]) -> str | None:
 
 def read_navigation(path: str | PathLike[str], format: str = "auto", **options) -> ReadResult:
     """Read navigation in any supported format (``auto`` sniffs it)."""
+    return iter_navigation(path, format, **options).read()
+
+
+def iter_navigation(path: str | PathLike[str], format: str = "auto", **options) -> NavigationReader:
+    """Navigation in any supported format, piece by piece (:class:`NavigationReader`)."""
     if format == "auto":
         sniffed = sniff_navigation_format(path)
         if not sniffed is not None:
@@ -451,9 +576,9 @@ def read_navigation(path: str | PathLike[str], format: str = "auto", **options) 
             )
         format = sniffed
     readers = {
-        "acfr": read_acfr_navigation,
-        "oplab": read_oplab_navigation,
-        "csv": read_csv_navigation,
+        "acfr": iter_acfr_navigation,
+        "oplab": iter_oplab_navigation,
+        "csv": iter_csv_navigation,
     }
     if format not in readers:
         raise InputError(
@@ -553,14 +678,7 @@ def interpolate_poses(
         raise InputError(source, "navigation has no usable samples")
     outside = (times < t[0]) | (times > t[-1]) | ~np.isfinite(times)
     if outside.any() and not extrapolate:
-        first = times[outside][0]
-        raise InputError(
-            source,
-            f"{int(outside.sum())} time(s) outside the navigation span "
-            f"{float(t[0])} .. {float(t[-1])} (first: {float(first)})",
-            field="timestamp",
-            expected="times within the navigation, or extrapolate = true",
-        )
+        raise outside_span_error(times, outside, t[0], t[-1], source)
     out = pd.DataFrame({"timestamp": times})
     for c in ("x", "y", "z", "altitude"):
         v = nav[c].to_numpy(float)
@@ -578,3 +696,83 @@ def interpolate_poses(
     roll, pitch, heading = euler_from_rotation_ned(r)
     out["roll"], out["pitch"], out["heading"] = roll, pitch, heading
     return out[WORLD_NAV_COLUMNS]
+
+
+def outside_span_error(
+    times: np.ndarray,
+    outside: np.ndarray,
+    t0: float,
+    t1: float,
+    source: str | PathLike[str] | None,
+) -> InputError:
+    """The error for ``times[outside]``, which lie outside the navigation span ``t0 .. t1``."""
+    first = times[outside][0]
+    return InputError(
+        source,
+        f"{int(outside.sum())} time(s) outside the navigation span "
+        f"{float(t0)} .. {float(t1)} (first: {float(first)})",
+        field="timestamp",
+        expected="times within the navigation, or extrapolate = true",
+    )
+
+
+def interpolate_poses_streamed(
+    pieces: Iterable[pd.DataFrame],
+    times: np.ndarray,
+    *,
+    extrapolate: bool = False,
+    source: str | PathLike[str] | None = None,
+) -> tuple[pd.DataFrame, np.ndarray, tuple[float, float]]:
+    """:func:`interpolate_poses` over a world navigation table given piece by piece (in time
+    order, e.g. from :class:`NavigationReader`), holding one piece at a time: each time is
+    interpolated between the same two samples as over the whole table.
+
+    Returns
+    -------
+    poses : DataFrame with :data:`WORLD_NAV_COLUMNS`, one row per time; NaN where a time is
+        outside the navigation span and not ``extrapolate``
+    placed : (m,) bool, the times that have a pose
+    span : ``(t0, t1)``, the navigation's first and last time
+    """
+    times = np.asarray(times, dtype=float)
+    order = np.argsort(times, kind="stable")  # NaN last
+    sorted_times = times[order]
+    poses = pd.DataFrame(np.nan, index=np.arange(len(times)), columns=WORLD_NAV_COLUMNS)
+    poses["timestamp"] = times
+    placed = np.zeros(len(times), dtype=bool)
+    previous = pd.DataFrame(columns=WORLD_NAV_COLUMNS)  # the last sample of the piece before
+    head: pd.DataFrame | None = None  # the first two samples and the last two, with their
+    tail: pd.DataFrame | None = None  # row numbers (for extrapolation)
+    done = 0  # sorted_times[:done] are placed or before the navigation
+    n_rows = 0
+    for piece in pieces:
+        if not len(piece):
+            continue
+        piece = piece[WORLD_NAV_COLUMNS].reset_index(drop=True)
+        ends = sorted({0, 1, len(piece) - 2, len(piece) - 1} & set(range(len(piece))))
+        numbered = piece.iloc[ends].assign(_row=np.add(ends, n_rows))
+        head = numbered.iloc[:2] if head is None else pd.concat([head, numbered]).iloc[:2]
+        tail = numbered.iloc[-2:] if tail is None else pd.concat([tail, numbered]).iloc[-2:]
+        segment = piece if n_rows == 0 else pd.concat([previous, piece], ignore_index=True)
+        t = segment["timestamp"].to_numpy(float)
+        lo = max(done, int(np.searchsorted(sorted_times, t[0], side="left")))
+        hi = int(np.searchsorted(sorted_times, t[-1], side="right"))
+        if hi > lo:
+            rows = order[lo:hi]
+            values = interpolate_poses(segment, sorted_times[lo:hi], source=source)
+            poses.iloc[rows, 1:] = values.to_numpy()[:, 1:]
+            placed[rows] = True
+        done = max(done, hi)
+        n_rows += len(piece)
+        previous = piece.iloc[-1:]
+    if head is None or tail is None:
+        raise InputError(source, "navigation has no usable samples")
+    nav_ends = pd.concat([head, tail]).drop_duplicates("_row")
+    nav_ends = nav_ends.drop(columns="_row").reset_index(drop=True)
+    span = (float(nav_ends["timestamp"].iloc[0]), float(nav_ends["timestamp"].iloc[-1]))
+    if extrapolate and not placed.all():
+        rows = np.flatnonzero(~placed)
+        values = interpolate_poses(nav_ends, times[rows], extrapolate=True, source=source)
+        poses.iloc[rows, 1:] = values.to_numpy()[:, 1:]
+        placed[rows] = True
+    return poses, placed, span

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Iterable
 from dataclasses import dataclass, field
 from datetime import UTC, datetime
 from functools import cached_property
@@ -20,14 +21,17 @@ from reefcensus.survey.config import CameraSection, SurveyConfig, load_config
 from reefcensus.survey.crs import local_crs, parse_crs
 from reefcensus.survey.mesh import mesh_summary, read_mesh
 from reefcensus.survey.navigation import (
+    NavigationReader,
     Origin,
-    interpolate_poses,
+    interpolate_poses_streamed,
+    iter_navigation,
     navigation_to_world,
-    read_navigation,
+    outside_span_error,
 )
 from reefcensus.survey.raster import open_raster, raster_summary
 from reefcensus.survey.tables import (
     REJECTED_COLUMNS,
+    ReadResult,
     Rejects,
     empty_rejected,
     numeric_columns,
@@ -61,8 +65,6 @@ class Survey:
         :data:`IMAGE_COLUMNS`: one row per image with a pose (W, radians).
     rejected : DataFrame
         ``file, line, field, reason``: every navigation row or image that could not be used.
-    navigation : DataFrame or None
-        World navigation (timestamp, x, y, z, roll, pitch, heading, altitude).
     cameras : dict of Camera
     crs : pyproj.CRS
         The world frame W.
@@ -74,7 +76,6 @@ class Survey:
     cameras: dict[str, Camera]
     images: pd.DataFrame
     rejected: pd.DataFrame
-    navigation: pd.DataFrame | None = None
     mesh_path: Path | None = None
     mosaic_path: Path | None = None
     dem_path: Path | None = None
@@ -250,7 +251,6 @@ def load_survey(path: str | Path) -> Survey:
     notes: list[str] = []
     rejected = [empty_rejected()]
     images = pd.DataFrame(columns=IMAGE_COLUMNS)
-    nav_world = None
     nav = cfg.navigation
     if nav is not None:
         nav_path = _resolve_file(base, nav.path, toml, "navigation.path")
@@ -273,11 +273,9 @@ def load_survey(path: str | Path) -> Survey:
                     "time_format": nav.time_format,
                 }
             fmt = "csv" if opts and nav.format == "auto" else nav.format
-            result = read_navigation(nav_path, fmt, **opts)
-            rejected.append(result.rejected)
-            use_origin = origin or result.meta.get("origin")
-            nav_world = navigation_to_world(result.table, crs, origin=use_origin, source=nav_path)
-            images, rej = _images_table(cfg, base, toml, nav_world, nav_path, cameras, notes)
+            reader = iter_navigation(nav_path, fmt, **opts)
+            images, rej = _images_table(cfg, base, toml, reader, origin, crs, cameras, notes)
+            rejected.append(reader.rejects.frame())
             rejected.append(rej)
     images, rej = _reject_duplicates(images, toml)
     rejected.append(rej)
@@ -295,7 +293,6 @@ def load_survey(path: str | Path) -> Survey:
         rejected=pd.concat(
             [r for r in rejected if len(r)] or [empty_rejected()], ignore_index=True
         )[REJECTED_COLUMNS],
-        navigation=nav_world,
         mesh_path=mesh,
         mosaic_path=mosaic,
         dem_path=dem,
@@ -308,12 +305,17 @@ def _images_table(
     cfg: SurveyConfig,
     base: Path,
     toml: Path,
-    nav: pd.DataFrame,
-    nav_path: Path,
+    reader: NavigationReader,
+    origin: Origin | None,
+    crs: CRS,
     cameras: dict[str, Camera],
     notes: list[str],
 ) -> tuple[pd.DataFrame, pd.DataFrame]:
+    """Images with their poses.  With an image list, the navigation is read one piece at a
+    time and interpolated at the image times only (a 10^7-row navigation never sits in
+    memory); images named in the navigation take the poses of their rows."""
     camera_ids = list(cameras)
+    nav_path = reader.path
     assert cfg.navigation is not None
     extrapolate = cfg.navigation.extrapolate
     if cfg.images.list is not None:
@@ -349,8 +351,13 @@ def _images_table(
         times = values["timestamp"].to_numpy()[keep]
         lines = raw["_line"].to_numpy()[keep]
         cam_col = cams.to_numpy()[keep]
+        if reader.meta["format"] == "acfr-stereo-pose":  # its origin may follow the data
+            pieces: Iterable[pd.DataFrame] = [_world(reader.read(), origin, crs, nav_path)]
+        else:
+            pieces = (navigation_to_world(p, crs, origin=origin, source=nav_path) for p in reader)
     else:
         rejects = Rejects(nav_path)
+        nav = _world(reader.read(), origin, crs, nav_path)
         if "image" not in nav:
             raise InputError(
                 toml,
@@ -371,24 +378,31 @@ def _images_table(
         cam_col = np.concatenate([[c] * len(p) for p, c in parts])
         times = np.tile(nav["timestamp"].to_numpy(), len(parts))
         lines = np.full(len(paths), -1)
-    t0, t1 = nav["timestamp"].iloc[0], nav["timestamp"].iloc[-1]
-    inside = (times >= t0) & (times <= t1)
-    if not extrapolate and not inside.all():
+        pieces = [nav]
+    poses, placed, (t0, t1) = interpolate_poses_streamed(
+        pieces, times, extrapolate=extrapolate, source=nav_path
+    )
+    if not extrapolate and not placed.all():
         if cfg.images.missing_pose == "error":
-            interpolate_poses(nav, times, source=nav_path)  # raises with the details
-        for i in np.flatnonzero(~inside):
+            raise outside_span_error(times, ~placed, t0, t1, nav_path)
+        for i in np.flatnonzero(~placed):
             rejects.add(
                 int(lines[i]) if lines[i] > 0 else None,
                 "timestamp",
                 f"no_pose: image {str(paths[i])!r} at t={float(times[i])} is outside the "
                 f"navigation span {float(t0)} .. {float(t1)}",
             )
-        paths, cam_col, times = paths[inside], cam_col[inside], times[inside]
-    poses = interpolate_poses(nav, times, extrapolate=extrapolate, source=nav_path)
+        paths, cam_col, poses = paths[placed], cam_col[placed], poses[placed]
+        poses = poses.reset_index(drop=True)
     poses.insert(0, "image_id", [Path(p).stem for p in paths])
     poses.insert(1, "path", paths)
     poses.insert(3, "camera_id", cam_col)
     return poses, rejects.frame()
+
+
+def _world(result: ReadResult, origin: Origin | None, crs: CRS, path: Path) -> pd.DataFrame:
+    use_origin = origin or result.meta.get("origin")
+    return navigation_to_world(result.table, crs, origin=use_origin, source=path)
 
 
 def _images_from_camera_poses(

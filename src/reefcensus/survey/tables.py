@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import re
+from collections.abc import Iterator
 from dataclasses import dataclass, field
 from os import PathLike
 from typing import Any
@@ -16,6 +18,9 @@ REJECTED_COLUMNS = ["file", "line", "field", "reason"]
 
 #: Format sniffers read at most this many bytes of a file.
 SNIFF_BYTES = 65536
+
+#: Large text files are read in pieces of about this many bytes (cut at line ends).
+CHUNK_BYTES = 4 * 2**20
 
 
 @dataclass
@@ -193,8 +198,8 @@ def numeric_columns(
     keep = np.ones(len(raw), dtype=bool) if keep is None else keep.copy()
     for name, col in columns.items():
         text = raw[col].astype("string").str.strip()
-        values = pd.to_numeric(text, errors="coerce").to_numpy(dtype=float, na_value=np.nan)
         empty = (text.isna() | (text == "")).to_numpy(dtype=bool)
+        values = _to_float(text, empty)
         bad = ~np.isfinite(values)
         if name in optional:
             bad &= ~empty
@@ -207,69 +212,254 @@ def numeric_columns(
     return pd.DataFrame(out, index=raw.index), keep
 
 
-def read_csv_text(path: str | PathLike[str], *, comment_prefix: str | None = None) -> pd.DataFrame:
-    """Read a CSV as text cells, with a ``_line`` column holding each row's file line."""
-    text_lines = read_text(path).splitlines()
-    fast = _read_simple_csv(path, text_lines, comment_prefix)
-    if fast is not None:
-        return fast
+def _byte_chunks(path: str | PathLike[str], chunk_bytes: int) -> Iterator[tuple[int, bytes]]:
+    """``(byte offset, data)`` pieces of a file of about ``chunk_bytes`` each, cut after a
+    ``\n`` (so no line and no UTF-8 character is split); a UTF-8 BOM at the start dropped."""
+    try:
+        fh = open(path, "rb")
+    except OSError as exc:
+        raise InputError(path, f"cannot read file: {exc.strerror}") from None
+    with fh:
+        offset, rest = 0, b""
+        first = True
+        while True:
+            try:
+                block = fh.read(max(chunk_bytes, 3) if first else chunk_bytes)
+            except OSError as exc:
+                raise InputError(path, f"cannot read file: {exc.strerror}") from None
+            data = rest + block
+            if first and data.startswith(b"\xef\xbb\xbf"):
+                data, offset = data[3:], 3
+            first = False
+            if not block:
+                if data:
+                    yield offset, data
+                return
+            cut = data.rfind(b"\n") + 1
+            if cut == 0:  # a line longer than the chunk: read on
+                rest = data
+                continue
+            yield offset, data[:cut]
+            offset += cut
+            rest = data[cut:]
+
+
+def _decode_chunk(path: str | PathLike[str], data: bytes, offset: int, newlines: int) -> str:
+    """A chunk of :func:`_byte_chunks` as text, or the error :func:`read_text` gives (byte
+    offset and line counted from the start of the file; ``newlines`` before the chunk)."""
+    try:
+        return data.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        line = newlines + data[: exc.start].count(b"\n") + 1
+        raise InputError(
+            path,
+            f"not a UTF-8 text file: byte 0x{data[exc.start]:02x} at offset "
+            f"{offset + exc.start} ({exc.reason})",
+            line=line,
+            expected="UTF-8 text",
+        ) from None
+
+
+def iter_text_lines(
+    path: str | PathLike[str], *, chunk_bytes: int | None = None
+) -> Iterator[tuple[int, list[str]]]:
+    """A text file as ``(line number of the first, lines)`` pieces of about ``chunk_bytes``:
+    the lines and numbers of ``read_text(path).splitlines()``, without the whole file in
+    memory."""
+    line, newlines = 1, 0
+    for offset, data in _byte_chunks(path, chunk_bytes or CHUNK_BYTES):
+        lines = _decode_chunk(path, data, offset, newlines).splitlines()
+        yield line, lines
+        line += len(lines)
+        newlines += data.count(b"\n")
+
+
+#: Bytes that split a line for :meth:`str.splitlines` besides ``\n`` (UTF-8 encoded); a
+#: piece holding one (or a ``\r`` not followed by ``\n``) is read by the csv module.
+_OTHER_LINE_BREAKS = (
+    b"\x0b",
+    b"\x0c",
+    b"\x1c",
+    b"\x1d",
+    b"\x1e",
+    b"\xc2\x85",
+    b"\xe2\x80\xa8",
+    b"\xe2\x80\xa9",
+)
+
+
+def _simple_chunk(data: bytes, commas: int | None, comment_prefix: str | None) -> bool:
+    """True if every line of ``data`` has ``commas`` commas (the first line's count when
+    None, and at least one), and no line holds a quote, a comment or another line break."""
+    if not data or b'"' in data or any(b in data for b in _OTHER_LINE_BREAKS):
+        return False
+    if b"\r" in data and data.count(b"\r") != data.count(b"\r\n"):
+        return False
+    if comment_prefix and re.search(rb"(?m)^\s*" + re.escape(comment_prefix.encode()), data):
+        return False
+    raw = np.frombuffer(data, dtype=np.uint8)
+    ends = np.flatnonzero(raw == 10)
+    if not data.endswith(b"\n"):
+        ends = np.append(ends, len(raw))
+    # commas before each line end, differenced: the commas on each line
+    per_line = np.diff(np.searchsorted(np.flatnonzero(raw == 44), ends), prepend=0)
+    if commas is None:
+        commas = int(per_line[0]) if len(per_line) else 0
+    return commas >= 1 and bool(np.all(per_line == commas))
+
+
+def _arrow_chunk(data: bytes, header: list[str], skip_header: bool) -> pd.DataFrame:
+    """A simple chunk (:func:`_simple_chunk`) parsed by pyarrow's CSV reader: every cell as
+    stripped text."""
+    import io
+
+    import pyarrow as pa
+    import pyarrow.compute as pc
+    import pyarrow.csv as pacsv
+
+    if skip_header:
+        data = data[data.find(b"\n") + 1 :] if b"\n" in data else b""
+    if not data:
+        return pd.DataFrame({h: pd.Series([], dtype="string") for h in header})
+    table = pacsv.read_csv(
+        io.BytesIO(data),
+        read_options=pacsv.ReadOptions(column_names=header, use_threads=False),
+        parse_options=pacsv.ParseOptions(quote_char=False, double_quote=False),
+        convert_options=pacsv.ConvertOptions(
+            column_types={h: pa.string() for h in header}, strings_can_be_null=False
+        ),
+    )
+    return pd.DataFrame(
+        {
+            h: pd.Series(
+                pd.arrays.ArrowStringArray(pc.utf8_trim_whitespace(table.column(h))),
+                dtype="string",
+            )
+            for h in header
+        }
+    )
+
+
+def _careful_rows(
+    path: str | PathLike[str],
+    lines: list[str],
+    first_line: int,
+    header: list[str] | None,
+    comment_prefix: str | None,
+) -> tuple[list[str] | None, list[list[str]], list[int], dict[int, int]]:
+    """Rows of a chunk through the csv module: quotes, blank and comment lines, rows of the
+    wrong width (padded or cut, and listed so the caller rejects them).  The header is the
+    first row when not yet known."""
     import csv
 
     numbered = [
-        (i + 1, row)
-        for i, row in enumerate(csv.reader(text_lines))
+        (first_line + i, row)
+        for i, row in enumerate(csv.reader(lines))
         if row
         and not (comment_prefix and row[0].lstrip().startswith(comment_prefix))
         and any(cell.strip() for cell in row)
     ]
-    if not numbered:
-        raise InputError(path, "file is empty", expected="a header line and data rows")
-    header_line, header = numbered[0]
-    header = [h.strip() for h in header]
-    if len(set(header)) != len(header):
-        dup = sorted({h for h in header if header.count(h) > 1})
-        raise InputError(path, f"duplicate column names {dup}", line=header_line)
-    rows = []
-    line_numbers = []
-    rejects_width = []
-    for line, row in numbered[1:]:
+    if header is None and numbered:
+        header_line, first = numbered.pop(0)
+        header = [h.strip() for h in first]
+        if len(set(header)) != len(header):
+            dup = sorted({h for h in header if header.count(h) > 1})
+            raise InputError(path, f"duplicate column names {dup}", line=header_line)
+    rows, line_numbers, width_errors = [], [], {}
+    for line, row in numbered:
+        assert header is not None
         if len(row) != len(header):
-            rejects_width.append((line, len(row)))
+            width_errors[line] = len(row)
             row = (row + [""] * len(header))[: len(header)]
-            # keep the row (marked) so the caller rejects it with a reason, not silently
+            # kept (marked) so the caller rejects it with a reason, not silently
         rows.append([cell.strip() for cell in row])
         line_numbers.append(line)
-    df = pd.DataFrame(rows, columns=header, dtype="string")
-    df["_line"] = np.array(line_numbers, dtype=int)
-    df.attrs["width_errors"] = {line: n for line, n in rejects_width}
-    df.attrs["header_width"] = len(header)
-    return df
+    return header, rows, line_numbers, width_errors
 
 
-def _read_simple_csv(
-    path: str | PathLike[str], text_lines: list[str], comment_prefix: str | None
-) -> pd.DataFrame | None:
-    """Fast path through pandas' C parser for the common case: no quotes, no blank or comment
-    lines, every row as wide as the header (so row i is on line i + 2).  None otherwise."""
-    if not text_lines or any('"' in ln for ln in text_lines):
-        return None
-    if comment_prefix and any(ln.lstrip().startswith(comment_prefix) for ln in text_lines):
-        return None
-    width = text_lines[0].count(",")
-    if any(not ln.strip() or ln.count(",") != width for ln in text_lines):
-        return None
-    import io
+def iter_csv_text(
+    path: str | PathLike[str],
+    *,
+    comment_prefix: str | None = None,
+    chunk_bytes: int | None = None,
+) -> Iterator[pd.DataFrame]:
+    """A CSV as pieces of text cells (about ``chunk_bytes`` of the file each), every piece
+    with a ``_line`` column holding each row's file line and the attributes
+    ``width_errors`` (``{line: cells}`` of rows whose width differs from the header's) and
+    ``header_width``.
 
-    df = pd.read_csv(
-        io.StringIO("\n".join(text_lines)), dtype=str, na_filter=False, skip_blank_lines=False
-    )
-    df.columns = [str(c).strip() for c in df.columns]
-    if len(set(df.columns)) != len(df.columns) or any(c.startswith("Unnamed:") for c in df.columns):
-        return None  # let the careful reader name the problem
-    df = df.apply(lambda col: col.str.strip()).astype("string")
-    df["_line"] = np.arange(2, len(df) + 2, dtype=int)
-    df.attrs["width_errors"] = {}
-    df.attrs["header_width"] = width + 1
+    A piece without quotes, blank or comment lines, in which every row is as wide as the
+    header, is parsed by pyarrow's CSV reader; any other by the csv module.  Either way the
+    cells are stripped text (pandas ``string``), and the header comes from the first piece.
+    """
+    header: list[str] | None = None
+    line, newlines = 1, 0
+    for offset, data in _byte_chunks(path, chunk_bytes or CHUNK_BYTES):
+        text = _decode_chunk(path, data, offset, newlines)
+        first = header is None
+        fast = False
+        if first:
+            head = text.split("\n", 1)[0].rstrip("\r").split(",")
+            names = [h.strip() for h in head]
+            if all(names) and len(set(names)) == len(names):
+                fast = _simple_chunk(data, None, comment_prefix)
+                if fast:
+                    header = names
+        elif header is not None:
+            fast = _simple_chunk(data, len(header) - 1, comment_prefix)
+        lines: list[str] | None = None
+        if fast:
+            assert header is not None
+            df = _arrow_chunk(data, header, skip_header=first)
+            start = line + 1 if first else line
+            df["_line"] = np.arange(start, start + len(df), dtype=int)
+            width_errors: dict[int, int] = {}
+            n_lines = len(df) + (1 if first else 0)
+        else:
+            lines = text.splitlines()
+            header, rows, numbers, width_errors = _careful_rows(
+                path, lines, line, header, comment_prefix
+            )
+            n_lines = len(lines)
+            df = None
+            if header is not None:
+                df = pd.DataFrame(rows, columns=header, dtype="string")
+                df["_line"] = np.array(numbers, dtype=int)
+        line += n_lines
+        newlines += data.count(b"\n")
+        if df is not None:
+            assert header is not None
+            df.attrs["width_errors"] = width_errors
+            df.attrs["header_width"] = len(header)
+            yield df
+    if header is None:
+        raise InputError(path, "file is empty", expected="a header line and data rows")
+
+
+def _to_float(text: pd.Series, empty: np.ndarray) -> np.ndarray:
+    """Text cells to floats, NaN where a cell is empty or not a number: pyarrow's cast when
+    every cell is a number (same values as pandas' parser, a tenth of the time), else
+    :func:`pandas.to_numeric`."""
+    import pyarrow as pa
+    import pyarrow.compute as pc
+
+    try:
+        cells = pa.array(text.array, type=pa.string())
+        cells = pc.if_else(pa.array(empty), "nan", pc.fill_null(cells, "nan"))
+        return np.asarray(pc.cast(cells, pa.float64()).to_numpy(zero_copy_only=False), float)
+    except (pa.ArrowInvalid, pa.ArrowTypeError, TypeError):
+        return pd.to_numeric(text, errors="coerce").to_numpy(dtype=float, na_value=np.nan)
+
+
+def read_csv_text(path: str | PathLike[str], *, comment_prefix: str | None = None) -> pd.DataFrame:
+    """Read a CSV as text cells, with a ``_line`` column holding each row's file line (the
+    pieces of :func:`iter_csv_text`, joined)."""
+    pieces = list(iter_csv_text(path, comment_prefix=comment_prefix))
+    if len(pieces) == 1:
+        return pieces[0]
+    df = pd.concat(pieces, ignore_index=True)
+    df.attrs["width_errors"] = {k: v for p in pieces for k, v in p.attrs["width_errors"].items()}
+    df.attrs["header_width"] = pieces[0].attrs["header_width"]
     return df
 
 

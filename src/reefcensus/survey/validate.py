@@ -180,42 +180,48 @@ def validate_detections(
     score = df["score"].to_numpy(float) if "score" in df else np.ones(n)
     W = np.full(n, np.nan) if width is None else np.asarray(width, dtype=float)
     H = np.full(n, np.nan) if height is None else np.asarray(height, dtype=float)
-    for i in range(n):
-        if not keep[i]:
-            continue
-        if not (np.isfinite(score[i]) and 0.0 <= score[i] <= 1.0):
+    xmin, ymin, xmax, ymax, u, v = (cols[c] for c in ("xmin", "ymin", "xmax", "ymax", "u", "v"))
+    # every check on every row at once; the loop below only words the first failure of a row
+    with np.errstate(invalid="ignore"):
+        bad_score = ~(np.isfinite(score) & (score >= 0.0) & (score <= 1.0))
+        finite = np.isfinite(np.column_stack([xmin, ymin, xmax, ymax, u, v])).all(axis=1)
+        w, h = xmax - xmin, ymax - ymin
+        bad_size = ((w <= 0) | (h <= 0)) if positive_size else ((w < 0) | (h < 0))
+        starts_before = np.minimum(np.minimum(xmin, ymin), np.minimum(u, v)) < lo
+        far_right, far_bottom = np.maximum(xmax, u), np.maximum(ymax, v)
+        past_right = np.isfinite(W) & (far_right > W - 0.5 + tol)
+        past_bottom = np.isfinite(H) & (far_bottom > H - 0.5 + tol)
+    failing = keep & (bad_score | ~finite | bad_size | starts_before | past_right | past_bottom)
+    for i in map(int, np.flatnonzero(failing)):
+        if bad_score[i]:
             reject(i, "score", f"score {score[i]!r} is outside [0, 1]")
             continue
         box = [cols[c][i] for c in ("xmin", "ymin", "xmax", "ymax")]
         uv = (cols["u"][i], cols["v"][i])
-        if not (np.all(np.isfinite(box)) and np.all(np.isfinite(uv))):
+        if not finite[i]:
             reject(i, "bbox", f"non-finite coordinates {[float(b) for b in box]}")
-            continue
-        w, h = box[2] - box[0], box[3] - box[1]
-        if (w <= 0 or h <= 0) if positive_size else (w < 0 or h < 0):
+        elif bad_size[i]:
             need = "positive" if positive_size else "non-negative"
-            reject(i, "bbox", f"box size {w:g} x {h:g} px is not {need}")
-            continue
-        if min(box[0], box[1], uv[0], uv[1]) < lo:
+            reject(i, "bbox", f"box size {w[i]:g} x {h[i]:g} px is not {need}")
+        elif starts_before[i]:
             reject(
                 i,
                 "bbox",
                 f"box ({box[0]:g}, {box[1]:g}, {box[2]:g}, {box[3]:g}) / point ({uv[0]:g}, "
                 f"{uv[1]:g}) starts left of or above the image (tolerance {tol:g} px)",
             )
-            continue
-        for size, far, edge, dim in (
-            (W[i], max(box[2], uv[0]), "right", "width"),
-            (H[i], max(box[3], uv[1]), "bottom", "height"),
-        ):
-            if np.isfinite(size) and far > size - 0.5 + tol:
-                reject(
-                    i,
-                    "bbox",
-                    f"box {edge} edge {far:g} is outside the image {dim} {size:g} px "
-                    f"(tolerance {tol:g} px)",
-                )
-                break
+        else:
+            size, far, edge, dim = (
+                (W[i], far_right[i], "right", "width")
+                if past_right[i]
+                else (H[i], far_bottom[i], "bottom", "height")
+            )
+            reject(
+                i,
+                "bbox",
+                f"box {edge} edge {far:g} is outside the image {dim} {size:g} px "
+                f"(tolerance {tol:g} px)",
+            )
     return keep
 
 
