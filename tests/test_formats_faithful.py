@@ -16,7 +16,7 @@ from pyproj import CRS, Transformer
 from typer.testing import CliRunner
 
 from reefcensus.cli import app, main
-from reefcensus.cli_common import json_safe
+from reefcensus.cli.common import json_safe
 from reefcensus.errors import InputError
 from reefcensus.frames import rotation_enu_from_ecef
 from reefcensus.survey import read_annotations, read_calibration, read_mesh, read_navigation
@@ -439,7 +439,7 @@ def _survey(images: pd.DataFrame) -> Survey:
 
 
 def test_detections_without_a_time_take_their_images(tmp_path):
-    from reefcensus.localise.localise import localise
+    from reefcensus.localise.survey import localise
 
     images = pd.DataFrame(
         {
