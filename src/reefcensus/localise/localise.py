@@ -36,6 +36,8 @@ LOCALISED_COLUMNS = ["detection_id", "x", "y", "z", "triangle_id", "range_m", "s
 #: columns carried from the detections for the next stages
 CARRIED = ["image_id", "source", "label", "score", "timestamp", "u", "v"]
 STATUSES = ("hit", "miss", "no_pose", "outside")
+#: detections cast per batch in :func:`localise_images`
+RAY_BATCH = 2**16
 
 
 def localised_frame(detections: pd.DataFrame, n: int) -> pd.DataFrame:
@@ -179,34 +181,49 @@ def localise_images(
                 f"detections lack column {col!r}",
                 expected="the detections table (image_id, u, v, ...)",
             )
-    o, d, has_pose = image_rays(detections, images, cameras, convention=convention)
-    if flat_seafloor:
-        pos = pd.Index(images["image_id"]).get_indexer(detections["image_id"])
-        alt = np.where(pos >= 0, images["altitude"].to_numpy(float)[pos], np.nan)
-        vehicle_z = np.where(pos >= 0, images["z"].to_numpy(float)[pos], np.nan)
-        plane_z = vehicle_z - alt
-        with np.errstate(divide="ignore", invalid="ignore"):
-            t = (plane_z - o[:, 2]) / d[:, 2]
-        ok = has_pose & np.isfinite(alt)
-        hit = ok & np.isfinite(t) & (t > 0)
-        pts = o + t[:, None] * d
-        out.loc[hit, ["x", "y", "z"]] = pts[hit]
-        out.loc[hit, "range_m"] = t[hit]
-        out["status"] = np.where(hit, "hit", np.where(ok, "miss", "no_pose"))
-        return out
-    if raycaster is None:
+    if raycaster is None and not flat_seafloor:
         if mesh is None:
             raise InputError(
                 None, "no mesh to cast rays onto", expected="a survey mesh, or flat_seafloor=True"
             )
         raycaster = make_raycaster(mesh)
-    hits = raycaster.first_hit(o[has_pose], d[has_pose])
-    idx = np.flatnonzero(has_pose)
-    h = hits.hit
-    out.loc[idx[h], ["x", "y", "z"]] = hits.point[h]
-    out.loc[idx[h], "range_m"] = hits.t[h]
-    out.loc[idx, "triangle_id"] = hits.triangle_id
-    status = np.full(len(out), "no_pose", dtype=object)
-    status[idx] = np.where(h, "hit", "miss")
-    out["status"] = status
+    n = len(detections)
+    xyz = np.full((n, 3), np.nan)
+    range_m = np.full(n, np.nan)
+    triangle_id = np.full(n, -1, dtype=np.int64)
+    statuses = []
+    # in batches: the per-ray arrays (rotations, rays, hits) of 10^6 detections at once
+    # would take more memory than the detections themselves
+    for a in range(0, n, RAY_BATCH):
+        b = min(a + RAY_BATCH, n)
+        part = detections.iloc[a:b]
+        o, d, has_pose = image_rays(part, images, cameras, convention=convention)
+        if flat_seafloor:
+            pos = pd.Index(images["image_id"]).get_indexer(part["image_id"])
+            alt = np.where(pos >= 0, images["altitude"].to_numpy(float)[pos], np.nan)
+            vehicle_z = np.where(pos >= 0, images["z"].to_numpy(float)[pos], np.nan)
+            plane_z = vehicle_z - alt
+            with np.errstate(divide="ignore", invalid="ignore"):
+                t = (plane_z - o[:, 2]) / d[:, 2]
+            ok = has_pose & np.isfinite(alt)
+            hit = ok & np.isfinite(t) & (t > 0)
+            pts = o + t[:, None] * d
+            xyz[a:b][hit] = pts[hit]
+            range_m[a:b][hit] = t[hit]
+            statuses.append(np.where(hit, "hit", np.where(ok, "miss", "no_pose")))
+            continue
+        assert raycaster is not None
+        hits = raycaster.first_hit(o[has_pose], d[has_pose])
+        idx = a + np.flatnonzero(has_pose)
+        h = hits.hit
+        xyz[idx[h]] = hits.point[h]
+        range_m[idx[h]] = hits.t[h]
+        triangle_id[idx] = hits.triangle_id
+        status = np.full(b - a, "no_pose", dtype=object)
+        status[idx - a] = np.where(h, "hit", "miss")
+        statuses.append(status)
+    out["x"], out["y"], out["z"] = xyz[:, 0], xyz[:, 1], xyz[:, 2]
+    out["range_m"] = range_m
+    out["triangle_id"] = triangle_id
+    out["status"] = np.concatenate(statuses)
     return out

@@ -73,10 +73,15 @@ def localise(
                     flat_seafloor=flat,
                 )
             )
-    out = pd.concat(parts) if parts else localised_frame(detections, 0)
+    out = (
+        (pd.concat(parts) if len(parts) > 1 else parts[0])
+        if parts
+        else localised_frame(detections, 0)
+    )
     order = pd.Index(out["detection_id"]).get_indexer(detections["detection_id"])
-    out = out.iloc[order].reset_index(drop=True)
-    return _image_times(out, survey.images)
+    if not np.array_equal(order, np.arange(len(order))):
+        out = out.iloc[order]
+    return _image_times(out.reset_index(drop=True), survey.images)
 
 
 def _image_times(out: pd.DataFrame, images: pd.DataFrame) -> pd.DataFrame:
@@ -86,9 +91,12 @@ def _image_times(out: pd.DataFrame, images: pd.DataFrame) -> pd.DataFrame:
         return out
     if "timestamp" not in out:
         out["timestamp"] = np.nan
-    times = images.drop_duplicates("image_id").set_index("image_id")["timestamp"]
-    missing = out["timestamp"].isna().to_numpy() & out["image_id"].isin(times.index).to_numpy()
-    out.loc[missing, "timestamp"] = times.reindex(out.loc[missing, "image_id"]).to_numpy()
+    first = images.drop_duplicates("image_id")
+    pos = pd.Index(first["image_id"]).get_indexer(out["image_id"])
+    timestamp = out["timestamp"].to_numpy(dtype=float, copy=True)
+    missing = np.isnan(timestamp) & (pos >= 0)
+    timestamp[missing] = first["timestamp"].to_numpy(float)[pos[missing]]
+    out["timestamp"] = timestamp
     return out
 
 

@@ -29,7 +29,7 @@ from reefcensus.survey.tables import (
     reject_wrong_width,
     require_columns,
 )
-from reefcensus.survey.validate import validate_detections, validate_fields
+from reefcensus.survey.validate import FileLines, validate_detections, validate_fields
 
 DETECTION_COLUMNS = [
     "detection_id",
@@ -599,7 +599,7 @@ def read_point_csv(path: str | PathLike[str], *, box_size_px: float | None = Non
         if col not in df.columns and col != "_line":
             df[col] = raw.loc[keep, col].astype(str)
     table = detections_frame(df.reset_index(drop=True))
-    ok_rows = validate_detections(table, [(int(n), "") for n in lines[keep]], rejects)
+    ok_rows = validate_detections(table, FileLines(lines[keep]), rejects)
     table = table.loc[ok_rows].reset_index(drop=True)
     return ReadResult(table, rejects.frame(), "annotations", "points", {})
 

@@ -10,7 +10,9 @@ taken as a unit mistake and rejected.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import overload
 
 import numpy as np
 import pandas as pd
@@ -144,9 +146,30 @@ def validate_fields(
     return values, keep
 
 
+class FileLines(Sequence[tuple[int, str]]):
+    """``where`` for :func:`validate_detections` when every row has a file line and no
+    field prefix: ``(line, "")`` for row i, made only for the rows rejected (a list of 10^6
+    tuples would outweigh the table)."""
+
+    def __init__(self, lines: np.ndarray) -> None:
+        self.lines = lines
+
+    def __len__(self) -> int:
+        return len(self.lines)
+
+    @overload
+    def __getitem__(self, i: int) -> tuple[int, str]: ...
+    @overload
+    def __getitem__(self, i: slice) -> list[tuple[int, str]]: ...
+    def __getitem__(self, i):
+        if isinstance(i, slice):
+            return [(int(n), "") for n in self.lines[i]]
+        return int(self.lines[i]), ""
+
+
 def validate_detections(
     df: pd.DataFrame,
-    where: list,
+    where: Sequence,
     rejects: Rejects,
     *,
     keep: np.ndarray | None = None,
