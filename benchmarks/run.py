@@ -69,7 +69,7 @@ def bench_pose_interpolation() -> dict:
 
 def bench_navigation_read() -> dict:
     """Reading and validating a 10^5-row oplab CSV vs a bare pandas.read_csv of it."""
-    from reefcensus.survey.navigation import read_navigation
+    from reefcensus.formats.navigation import read_navigation
 
     n = 100_000
     rng = np.random.default_rng(1)
@@ -116,7 +116,7 @@ what, path = sys.argv[1], sys.argv[2]
 t0 = time.perf_counter()
 out = {}
 if what == "read":
-    from reefcensus.survey.navigation import read_navigation
+    from reefcensus.formats.navigation import read_navigation
     out["rows"] = len(read_navigation(path).table)
 elif what == "pandas":
     opts = {"sep": r"\\s+", "skiprows": 3, "header": None} if path.endswith(".data") else {}
@@ -328,7 +328,7 @@ def _height_field(n_side: int):
     """A 2 (n_side - 1)^2-triangle bumpy height field, 50 m x 50 m, in UTM coordinates."""
     import trimesh
 
-    from reefcensus.survey.mesh import grid_faces
+    from reefcensus.formats.mesh import grid_faces
 
     g = np.linspace(0, 50, n_side)
     x, y = np.meshgrid(g, g)
@@ -668,10 +668,10 @@ def bench_localise_workers() -> dict:
     cluster of 2 workers (each builds its own Embree scene; cluster start-up included)."""
     import tempfile
 
+    from reefcensus.formats.mesh import write_mesh_ply
     from reefcensus.localise.localise import localise_images
     from reefcensus.localise.parallel import localise_images_dask
     from reefcensus.localise.raycast import make_raycaster
-    from reefcensus.survey.mesh import write_mesh_ply
 
     mesh = _height_field(1001)
     rng = np.random.default_rng(2)

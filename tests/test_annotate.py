@@ -69,7 +69,8 @@ def test_store_rejects_bad_input_and_writes_nothing(tmp_path):
 
 
 def test_exports_coco_and_points(tmp_path):
-    from reefcensus.survey.annotations import read_coco, read_point_csv
+    from reefcensus.formats.coco import read_coco
+    from reefcensus.formats.points import read_point_csv
 
     s = _store(tmp_path, box_size_px=10)
     s.add({"image_id": "img1", "label": "urchin", "u": 30, "v": 40})

@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 
 from reefcensus.errors import InputError
+from reefcensus.formats.detections import read_annotations
 from reefcensus.report.writers import write_coco, write_viame_csv
-from reefcensus.survey.annotations import read_annotations
 
 
 def coco_doc():
@@ -132,7 +132,7 @@ def test_point_csv_with_box_size(write):
 
 @pytest.mark.parametrize("fmt", ["coco", "viame", "biigle", "squidle", "points"])
 def test_every_reader_yields_the_detection_columns(fmt, write):
-    from reefcensus.survey.annotations import DETECTION_COLUMNS
+    from reefcensus.formats.detections import DETECTION_COLUMNS
 
     files = {
         "coco": ("a.json", json.dumps(coco_doc())),

@@ -9,12 +9,13 @@ import pytest
 import rasterio
 from rasterio.transform import from_origin
 
+from reefcensus.crs import parse_crs
 from reefcensus.errors import InputError
+from reefcensus.formats.geotiff import open_raster
+from reefcensus.formats.navigation import read_navigation
 from reefcensus.survey import load_survey, read_annotations, read_calibration, read_mesh
-from reefcensus.survey.crs import parse_crs
 from reefcensus.survey.inspect import inspect_file
-from reefcensus.survey.navigation import navigation_to_world, read_navigation
-from reefcensus.survey.raster import open_raster
+from reefcensus.survey.navigation import navigation_to_world
 
 ACFR_ROW = "0 100.0 0 0 10 0 0 0 L0.tif R0.tif 2.0 1.5 0\n"
 CSV_HEAD = "timestamp,x,y,depth,roll,pitch,heading\n"

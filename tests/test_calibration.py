@@ -3,13 +3,13 @@ import numpy as np
 import pytest
 from pyproj import Transformer
 
+from reefcensus.crs import grid_bearing_of_north, parse_crs
+from reefcensus.formats.calibration import read_calibration
 from reefcensus.frames import (
     R_BODY_FROM_DOWNWARD_CAMERA,
     euler_from_rotation_world,
     rotation_enu_from_ecef,
 )
-from reefcensus.survey.calibration import read_calibration
-from reefcensus.survey.crs import grid_bearing_of_north, parse_crs
 
 K = np.array([[800.0, 0.0, 320.5], [0.0, 810.0, 240.25], [0.0, 0.0, 1.0]])
 DIST = np.array([-0.1, 0.02, 0.001, -0.002, 0.003])

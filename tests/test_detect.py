@@ -41,7 +41,7 @@ BOX = ["xmin", "ymin", "xmax", "ymax"]
 
 
 def _table(rows, cols=("image_id", "label", "score", *BOX)):
-    from reefcensus.survey.annotations import detections_frame
+    from reefcensus.formats.detections import detections_frame
 
     return detections_frame(pd.DataFrame(rows, columns=list(cols)))
 

@@ -16,10 +16,10 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
 
+from reefcensus.formats.coco import read_coco_images
 from reefcensus.pipeline.run import PipelineConfig, run_pipeline
 from reefcensus.report.writers import write_coco, write_parquet
 from reefcensus.survey import load_survey, read_annotations
-from reefcensus.survey.annotations import read_coco_images
 
 # format-valid WoRMS LSIDs for the tests only (not the real AphiaIDs of these species)
 TAXA = {

@@ -17,13 +17,13 @@ from typer.testing import CliRunner
 
 from reefcensus.cli import app, main
 from reefcensus.cli.common import json_safe
+from reefcensus.crs import parse_crs
 from reefcensus.errors import InputError
+from reefcensus.formats.geotiff import raster_summary
 from reefcensus.frames import rotation_enu_from_ecef
 from reefcensus.survey import read_annotations, read_calibration, read_mesh, read_navigation
-from reefcensus.survey.crs import parse_crs
 from reefcensus.survey.inspect import detect_format, inspect_file
 from reefcensus.survey.navigation import navigation_to_world
-from reefcensus.survey.raster import raster_summary
 from reefcensus.survey.survey import IMAGE_COLUMNS, Survey
 from reefcensus.types import Camera
 
@@ -480,7 +480,7 @@ def test_altitude_zero_is_flagged_not_a_range():
 
 # ---------------------------------------------------------------- the README's table
 def test_readme_validation_table_matches_the_validator():
-    from reefcensus.survey.validate import FIELD_RULES, PIXEL_TOLERANCE_PX
+    from reefcensus.formats.validate import FIELD_RULES, PIXEL_TOLERANCE_PX
 
     readme = (Path(__file__).parents[1] / "README.md").read_text()
     section = readme.split("## Validation")[1].split("\n## ")[0]

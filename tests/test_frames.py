@@ -3,6 +3,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
+from reefcensus.crs import grid_bearing_of_north, parse_crs
 from reefcensus.frames import (
     R_BODY_FROM_DOWNWARD_CAMERA,
     euler_from_rotation_world,
@@ -11,7 +12,6 @@ from reefcensus.frames import (
     rotation_world_from_body,
     rotation_world_from_enu,
 )
-from reefcensus.survey.crs import grid_bearing_of_north, parse_crs
 
 
 def test_ned_to_world_swaps_and_negates():

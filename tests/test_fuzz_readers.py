@@ -29,13 +29,13 @@ import trimesh
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
+from reefcensus.crs import parse_crs
 from reefcensus.errors import ReefcensusError
+from reefcensus.formats.geotiff import raster_summary
+from reefcensus.formats.tables import ReadResult
+from reefcensus.formats.validate import PIXEL_TOLERANCE_PX
 from reefcensus.survey import read_annotations, read_calibration, read_mesh, read_navigation
-from reefcensus.survey.crs import parse_crs
 from reefcensus.survey.inspect import inspect_file
-from reefcensus.survey.raster import raster_summary
-from reefcensus.survey.tables import ReadResult
-from reefcensus.survey.validate import PIXEL_TOLERANCE_PX
 
 DATA = Path(__file__).parent / "data"
 REAL, REPRO = DATA / "real", DATA / "reproduced"

@@ -8,6 +8,7 @@ import rasterio
 import trimesh
 from rasterio.transform import from_origin
 
+from reefcensus.crs import parse_crs
 from reefcensus.localise import (
     camera_poses,
     compare_conventions,
@@ -20,7 +21,6 @@ from reefcensus.localise import (
     views_of_points,
 )
 from reefcensus.localise.camera import distort_normalised, undistort_normalised
-from reefcensus.survey.crs import parse_crs
 from reefcensus.survey.survey import IMAGE_COLUMNS, Survey
 from reefcensus.types import Camera
 

@@ -4,13 +4,13 @@ import rasterio
 import trimesh
 from rasterio.transform import from_origin
 
-from reefcensus.survey.mesh import mesh_summary, read_mesh, write_mesh_ply
-from reefcensus.survey.raster import (
+from reefcensus.formats.geotiff import (
     open_raster,
     pixel_centre_to_world,
     raster_summary,
     valid_mask,
 )
+from reefcensus.formats.mesh import mesh_summary, read_mesh, write_mesh_ply
 
 
 def test_real_coral_mesh(real_data):

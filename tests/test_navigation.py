@@ -2,15 +2,13 @@ import numpy as np
 import pandas as pd
 import pytest
 
+from reefcensus.crs import WGS84, lonlat_to_world, parse_crs, transformer
 from reefcensus.errors import InputError
-from reefcensus.survey.crs import WGS84, lonlat_to_world, parse_crs, transformer
+from reefcensus.formats.navigation import Origin, iter_navigation, read_navigation
 from reefcensus.survey.navigation import (
-    Origin,
     interpolate_poses,
     interpolate_poses_streamed,
-    iter_navigation,
     navigation_to_world,
-    read_navigation,
 )
 
 UTM = parse_crs("EPSG:32755")
@@ -63,7 +61,7 @@ def test_acfr_13_columns_origin_to_world(write):
 
 
 def test_local_frame_is_identity_for_its_own_origin(write):
-    from reefcensus.survey.crs import local_crs
+    from reefcensus.crs import local_crs
 
     r = read_navigation(write("old.data", ACFR13))
     frame = local_crs(LAT0, LON0)
@@ -202,7 +200,7 @@ def _vehicle_rows(n: int, bad: dict[int, str]) -> str:
 
 
 def test_navigation_read_in_pieces_is_the_whole_file_read_at_once(write, monkeypatch):
-    from reefcensus.survey import tables
+    from reefcensus.formats import tables
 
     bad = {
         10: "1600000010,abc,0,10,0,0,10,2,-14.688,145.448",  # line 12
@@ -231,7 +229,7 @@ def test_navigation_read_in_pieces_is_the_whole_file_read_at_once(write, monkeyp
 
 
 def test_time_order_is_checked_across_pieces(write, monkeypatch):
-    from reefcensus.survey import tables
+    from reefcensus.formats import tables
 
     # row 150 (line 152) repeats the time of row 149: far from the first piece
     rows = _vehicle_rows(200, {150: "1600000149,300,0,10,0,0,150,2,-14.688,145.448"})

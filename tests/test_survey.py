@@ -3,9 +3,9 @@ import pandas as pd
 import pytest
 
 from reefcensus.errors import InputError
+from reefcensus.formats.navigation import read_navigation
 from reefcensus.frames import rotation_world_from_body
 from reefcensus.survey import load_survey
-from reefcensus.survey.navigation import read_navigation
 
 
 def test_demo_survey_loads_with_poses(demo_survey):
@@ -155,7 +155,7 @@ def test_images_table_is_a_dataframe_with_no_nan_poses(demo_survey):
 def test_long_navigation_is_read_in_pieces_with_the_same_poses(tmp_path, monkeypatch):
     """With an image list the navigation is read a piece at a time and interpolated at the
     image times only: the same images, poses and rejections as one whole read."""
-    from reefcensus.survey import tables
+    from reefcensus.formats import tables
 
     n = 300  # 1 Hz, x = t - 100 (m), heading 0.5 rad
     nav = "timestamp,x,y,depth,roll,pitch,heading,altitude\n" + "".join(

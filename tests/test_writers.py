@@ -5,8 +5,8 @@ import pyogrio
 import pytest
 from pyproj import Transformer
 
+from reefcensus.crs import parse_crs
 from reefcensus.report.writers import write_darwin_core, write_geopackage, write_parquet
-from reefcensus.survey.crs import parse_crs
 
 UTM = parse_crs("EPSG:32755")
 

@@ -805,7 +805,7 @@ def dem_to_mesh(dem: ArrayLike, transform) -> tuple[NDArray, NDArray]:
     x = transform.c + cols * transform.a + rows * transform.b
     y = transform.f + cols * transform.d + rows * transform.e
     v = np.column_stack([x.ravel(), y.ravel(), z.ravel()])
-    from reefcensus.survey.mesh import grid_faces
+    from reefcensus.formats.mesh import grid_faces
 
     f = grid_faces(ny, nx)
     good = np.isfinite(v[f][:, :, 2]).all(axis=1)

@@ -380,7 +380,7 @@ class AnnotationStore:
 
     def table(self) -> pd.DataFrame:
         """The annotations as a detections table (points get the one-click box size)."""
-        from reefcensus.survey.annotations import detections_frame
+        from reefcensus.formats.detections import detections_frame
 
         rows = []
         for a in (self.items[k] for k in sorted(self.items)):

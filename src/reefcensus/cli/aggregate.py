@@ -254,8 +254,8 @@ def aggregate(
         }
     out = {**summary, "best": best}
     if output is not None:
+        from reefcensus.crs import local_crs, parse_crs
         from reefcensus.report.writers import write_geopackage
-        from reefcensus.survey.crs import local_crs, parse_crs
 
         crs_text = crs
         if crs_text is None and localised is not None and localised.suffix.lower() == ".gpkg":

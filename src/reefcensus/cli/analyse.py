@@ -18,8 +18,8 @@ from reefcensus.errors import InputError, ReefcensusError
 
 def _load_surface(path: Path):
     """``(kind, payload)``: ("mesh", (vertices, faces)) or ("dem", (array, transform, crs))."""
-    from reefcensus.survey.mesh import MESH_SUFFIXES, read_mesh
-    from reefcensus.survey.raster import open_raster
+    from reefcensus.formats.geotiff import open_raster
+    from reefcensus.formats.mesh import MESH_SUFFIXES, read_mesh
 
     if path.suffix.lower() in MESH_SUFFIXES:
         mesh = read_mesh(path)
@@ -204,8 +204,8 @@ def complexity_raster(
         dem_complexity_rasters,
         snapped_bounds,
     )
+    from reefcensus.crs import parse_crs
     from reefcensus.report.writers import write_band_stack
-    from reefcensus.survey.crs import parse_crs
 
     with _about(surface):
         if convention not in CONVENTIONS:
@@ -413,8 +413,8 @@ def quadrats(
 ) -> None:
     """Virtual quadrats inside the surveyed area (a quadrat must lie wholly inside)."""
     from reefcensus.analyse.quadrats import grid_quadrats, random_quadrats, valid_area
-    from reefcensus.survey.crs import parse_crs
-    from reefcensus.survey.raster import open_raster
+    from reefcensus.crs import parse_crs
+    from reefcensus.formats.geotiff import open_raster
 
     with _about(raster):
         with open_raster(raster) as ds:

@@ -88,7 +88,7 @@ def _about(*inputs: object) -> Iterator[None]:
 
 def _read_detections(path: Path):
 
-    from reefcensus.survey import read_annotations
+    from reefcensus.formats import read_annotations
 
     result = read_annotations(path)
     if len(result.rejected):

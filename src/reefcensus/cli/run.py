@@ -102,10 +102,11 @@ def demo(
     """Render the embedded synthetic survey and run the whole pipeline on it, with the
     report: the bundled 'demo' detector finds urchins in the mosaic and lobsters in the raw
     images; the report compares everything with the survey's truth."""
+    from reefcensus.formats import read_annotations
     from reefcensus.pipeline.run import PipelineConfig, run_pipeline
     from reefcensus.report.figures import write_frame_with_boxes, write_raster_preview
     from reefcensus.simulate.world import simulate_world
-    from reefcensus.survey import load_survey, read_annotations
+    from reefcensus.survey import load_survey
 
     sim = simulate_world(out_dir / "survey", "demo", seed=seed)
     toml = Path(sim["outputs"]["survey"])

@@ -205,7 +205,7 @@ def read_tile(ds, col: int, row: int, tile: int) -> tuple[np.ndarray, np.ndarray
     """(tile, tile, 3) uint8 RGB and a (tile, tile) valid mask; outside the raster is invalid."""
     from rasterio.windows import Window
 
-    from reefcensus.survey.raster import read_mask, read_window
+    from reefcensus.formats.geotiff import read_mask, read_window
 
     w = Window(col, row, min(tile, ds.width - col), min(tile, ds.height - row))
     data = read_window(ds, w, indexes=[1, 2, 3])  # a corrupt tile names its window
@@ -225,7 +225,7 @@ def tiles_with_data(ds, grid: list[tuple[int, int]], tile: int, *, scale: int = 
     without reading them."""
     from rasterio.enums import Resampling
 
-    from reefcensus.survey.raster import read_mask
+    from reefcensus.formats.geotiff import read_mask
 
     shape = (max(1, -(-ds.height // scale)), max(1, -(-ds.width // scale)))
     coarse = read_mask(ds, out_shape=shape, resampling=Resampling.average) > 0
@@ -397,7 +397,7 @@ def split_samples(
 
 
 def _read(path) -> pd.DataFrame:
-    from reefcensus.survey.annotations import read_annotations
+    from reefcensus.formats.detections import read_annotations
 
     if Path(path).suffix.lower() == ".parquet":
         return pd.read_parquet(path)

@@ -240,7 +240,7 @@ def density_validation(
 def mosaic_point_boxes(points: pd.DataFrame, image_id: str) -> pd.DataFrame:
     """True boxes (source mosaic) from the simulator's mosaic points: ``u, v, label`` and the
     true ``size_px`` of each individual."""
-    from reefcensus.survey.annotations import detections_frame
+    from reefcensus.formats.detections import detections_frame
 
     half = points["size_px"].to_numpy() / 2
     u, v = points["u"].to_numpy(), points["v"].to_numpy()
@@ -263,7 +263,7 @@ def simulated_truth(survey_dir, mosaic_stem: str = "mosaic") -> pd.DataFrame | N
     mosaic urchins (``truth/mosaic_points.csv``, true sizes); None for a real survey."""
     from pathlib import Path
 
-    from reefcensus.survey.annotations import read_coco
+    from reefcensus.formats.coco import read_coco
 
     truth = Path(survey_dir) / "truth"
     if not (truth / "boxes_coco.json").exists():

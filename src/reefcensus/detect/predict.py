@@ -40,8 +40,8 @@ from reefcensus.detect.data import (
 )
 from reefcensus.detect.model import DetectorSpec, load_checkpoint
 from reefcensus.errors import InputError
+from reefcensus.formats.detections import detections_frame
 from reefcensus.progress import progress
-from reefcensus.survey.annotations import detections_frame
 
 
 class Detector:
@@ -318,7 +318,7 @@ def predict_mosaic_rejected(
     import torch
     from torchvision.ops import batched_nms
 
-    from reefcensus.survey.raster import pixel_centre_to_world
+    from reefcensus.formats.geotiff import pixel_centre_to_world
 
     det = _as_detector(detector, device)
     tile = int(tile_size or det.spec.tile_size)

@@ -101,7 +101,7 @@ def evaluate_samples(
     detector: Detector, samples: list[Sample], *, batch_size: int = 4, iou: float = 0.5
 ) -> dict:
     """mAP@``iou`` of ``detector`` on samples with known boxes."""
-    from reefcensus.survey.annotations import detections_frame
+    from reefcensus.formats.detections import detections_frame
 
     res = predict_arrays(
         detector, [s.image for s in samples], batch_size=batch_size, score_threshold=0.01

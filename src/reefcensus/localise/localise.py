@@ -27,10 +27,10 @@ import rasterio
 from scipy.ndimage import map_coordinates
 
 from reefcensus.errors import InputError
+from reefcensus.formats.geotiff import open_raster, pixel_centre_to_world
 from reefcensus.localise.attitude import camera_poses
 from reefcensus.localise.camera import pixel_to_ray
 from reefcensus.localise.raycast import RayCaster, make_raycaster
-from reefcensus.survey.raster import open_raster, pixel_centre_to_world
 
 LOCALISED_COLUMNS = ["detection_id", "x", "y", "z", "triangle_id", "range_m", "status"]
 #: columns carried from the detections for the next stages

@@ -16,8 +16,8 @@ from reefcensus.cluster import dask_client, require_dask
 
 @lru_cache(maxsize=4)
 def _worker_raycaster(mesh_path: str, mtime: float, backend: str):
+    from reefcensus.formats.mesh import read_mesh
     from reefcensus.localise.raycast import make_raycaster
-    from reefcensus.survey.mesh import read_mesh
 
     return make_raycaster(read_mesh(mesh_path), backend)
 

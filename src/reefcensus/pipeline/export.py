@@ -107,7 +107,7 @@ def survey_images(survey, detections: pd.DataFrame) -> pd.DataFrame:
 
 def _source_coco_images(t: RunTables) -> pd.DataFrame | None:
     """The images of the COCO file the run read its detections from, if it did."""
-    from reefcensus.survey.annotations import read_coco_images
+    from reefcensus.formats.coco import read_coco_images
 
     given = t.record.get("config", {}).get("detections", {}).get("path")
     if not given:
@@ -191,6 +191,7 @@ def _export_dwc(t: RunTables, out: Path, opts) -> dict:
     import shapely
     from shapely.geometry import MultiPoint
 
+    from reefcensus.crs import world_to_lonlat
     from reefcensus.report.darwin_core import (
         coordinate_uncertainty,
         event_table,
@@ -198,7 +199,6 @@ def _export_dwc(t: RunTables, out: Path, opts) -> dict:
         taxon_table,
         write_darwin_core_archive,
     )
-    from reefcensus.survey.crs import world_to_lonlat
 
     s, ind = t.survey, t.individuals
     times = s.images["timestamp"].dropna() if len(s.images) else pd.Series(dtype=float)

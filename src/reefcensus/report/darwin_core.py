@@ -22,8 +22,8 @@ import numpy as np
 import pandas as pd
 from pyproj import CRS
 
+from reefcensus.crs import world_to_lonlat
 from reefcensus.errors import InputError
-from reefcensus.survey.crs import world_to_lonlat
 
 DWC = "http://rs.tdwg.org/dwc/terms/"
 #: OBIS's required occurrence terms (OBIS manual, "Darwin Core" chapter)

@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 from rasterio.enums import Resampling
 
-from reefcensus.survey.raster import open_raster
+from reefcensus.formats.geotiff import open_raster
 
 
 def read_decimated(raster_path, bands: list[int], *, max_pixels: int = 1000, masked=False):

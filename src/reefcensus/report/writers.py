@@ -18,7 +18,7 @@ from pyproj import CRS
 
 from reefcensus.errors import InputError
 from reefcensus.fileio import atomic_path
-from reefcensus.survey.annotations import CORNER_TO_CENTRE
+from reefcensus.formats.detections import CORNER_TO_CENTRE
 
 #: GeoPackage version written: recent GDAL (3.12 here) writes 1.4 by default, which GDAL 3.6
 #: opens with a warning ("may only be partially supported"); 1.2 is read without one
@@ -192,7 +192,7 @@ def write_coco(
     detections : DataFrame
         ``image_id, label, xmin, ymin, xmax, ymax`` (+ ``score``; + ``category_id``,
         ``coco_image_id``, ``image_file``, ``image_width``, ``image_height`` and
-        ``annotation_id`` as :func:`~reefcensus.survey.annotations.read_coco` gives them).
+        ``annotation_id`` as :func:`~reefcensus.formats.coco.read_coco` gives them).
     images : DataFrame, optional
         Every image to list, with or without detections: ``image_id`` and optionally
         ``file_name``, ``width``, ``height``, ``coco_id``.  Images only in ``detections``

@@ -151,7 +151,7 @@ class TileReader:
         from rasterio.enums import Resampling
         from rasterio.windows import Window, bounds, from_bounds
 
-        from reefcensus.survey.raster import read_window
+        from reefcensus.formats.geotiff import read_window
 
         w = Window(col, row, size, size)
         # a corrupt tile of the mosaic is an error naming its window, not a traceback

@@ -30,12 +30,12 @@ from rasterio.transform import from_origin
 from scipy.ndimage import gaussian_filter, map_coordinates
 from scipy.spatial import cKDTree
 
+from reefcensus.crs import WGS84, grid_bearing_of_north, local_crs, parse_crs, transformer
+from reefcensus.formats.mesh import grid_faces, write_mesh_ply
 from reefcensus.localise.attitude import camera_poses
 from reefcensus.localise.camera import pixel_to_ray, project
 from reefcensus.localise.raycast import make_raycaster
 from reefcensus.progress import progress
-from reefcensus.survey.crs import WGS84, grid_bearing_of_north, local_crs, parse_crs, transformer
-from reefcensus.survey.mesh import grid_faces, write_mesh_ply
 from reefcensus.types import Camera
 
 

@@ -1,12 +1,15 @@
-"""Read and validate survey data: navigation, calibration, meshes, rasters, annotations."""
+"""The survey: the :class:`Survey` model, ``survey.toml`` and pose interpolation.  The readers
+of every file format are in :mod:`reefcensus.formats`; the ones a survey script uses most are
+re-exported here."""
 
-from reefcensus.survey.annotations import read_annotations
-from reefcensus.survey.calibration import read_calibration
-from reefcensus.survey.mesh import read_mesh
-from reefcensus.survey.navigation import interpolate_poses, navigation_to_world, read_navigation
-from reefcensus.survey.raster import open_raster
+from reefcensus.formats.calibration import read_calibration
+from reefcensus.formats.detections import read_annotations
+from reefcensus.formats.geotiff import open_raster
+from reefcensus.formats.mesh import read_mesh
+from reefcensus.formats.navigation import read_navigation
+from reefcensus.formats.tables import ReadResult
+from reefcensus.survey.navigation import interpolate_poses, navigation_to_world
 from reefcensus.survey.survey import Survey, load_survey
-from reefcensus.survey.tables import ReadResult
 
 __all__ = [
     "ReadResult",

@@ -8,18 +8,18 @@ from typing import Any
 
 import numpy as np
 
+from reefcensus.crs import parse_crs
 from reefcensus.errors import InputError
-from reefcensus.survey.annotations import READERS as ANNOTATION_READERS
-from reefcensus.survey.annotations import read_annotations, sniff_annotation_format
-from reefcensus.survey.calibration import read_calibration, sniff_calibration_format
-from reefcensus.survey.crs import parse_crs
-from reefcensus.survey.mesh import MESH_SUFFIXES, mesh_summary
-from reefcensus.survey.navigation import NavigationReader, iter_navigation, sniff_navigation_format
-from reefcensus.survey.raster import RASTER_SUFFIXES, raster_summary
-from reefcensus.survey.tables import check_utf8_head
+from reefcensus.formats.calibration import read_calibration
+from reefcensus.formats.detections import read_annotations
+from reefcensus.formats.geotiff import raster_summary
+from reefcensus.formats.mesh import mesh_summary
+from reefcensus.formats.navigation import NavigationReader, iter_navigation
+from reefcensus.formats.registry import detect, formats_of
 
-NAVIGATION_FORMATS = ("acfr", "oplab", "csv")
-CALIBRATION_FORMATS = ("opencv", "metashape", "colmap")
+NAVIGATION_FORMATS = tuple(f.name for f in formats_of("navigation"))
+CALIBRATION_FORMATS = tuple(f.name for f in formats_of("calibration") if f.name != "acfr")
+ANNOTATION_FORMATS = tuple(f.name for f in formats_of("annotations"))
 FORMATS = (
     "auto",
     "mesh",
@@ -27,33 +27,17 @@ FORMATS = (
     *NAVIGATION_FORMATS,
     "acfr-calib",
     *CALIBRATION_FORMATS,
-    *ANNOTATION_READERS,
+    *ANNOTATION_FORMATS,
 )
 
 
 def detect_format(path: Path) -> tuple[str, str]:
-    """``(kind, format)`` of a file, from its extension and first 64 KB."""
-    suffix = path.suffix.lower()
-    if suffix in MESH_SUFFIXES:
-        return "mesh", suffix.lstrip(".")
-    if suffix in RASTER_SUFFIXES:
-        return "raster", "geotiff"
-    check_utf8_head(path, "a text format (navigation, calibration, annotations; or pass --format)")
-    cal = sniff_calibration_format(path)
-    if cal is not None:
-        return "calibration", cal
-    ann = sniff_annotation_format(path)
-    if ann is not None:
-        return "annotations", ann
-    nav = sniff_navigation_format(path)
-    if nav is not None:
-        return "navigation", nav
-    raise InputError(
-        path,
-        "not a file reefcensus recognises",
-        field="format",
-        expected="a mesh, GeoTIFF, navigation, calibration or annotation file (or pass --format)",
-    )
+    """``(kind, format)`` of a file, from its extension and first 64 KB (the registry's
+    sniffers); a mesh's format is its suffix."""
+    fmt = detect(path)
+    if fmt.kind == "mesh":
+        return "mesh", path.suffix.lower().lstrip(".")
+    return fmt.kind, fmt.name
 
 
 def inspect_file(
@@ -93,7 +77,7 @@ def inspect_file(
         kind, fmt = "calibration", "acfr"
     elif format in CALIBRATION_FORMATS:
         kind, fmt = "calibration", format
-    elif format in ANNOTATION_READERS:
+    elif format in ANNOTATION_FORMATS:
         kind, fmt = "annotations", format
     else:
         raise InputError(

@@ -13,23 +13,13 @@ import numpy as np
 import pandas as pd
 from pyproj import CRS
 
+from reefcensus.crs import local_crs, parse_crs
 from reefcensus.errors import InputError
-from reefcensus.frames import euler_from_rotation_world
-from reefcensus.progress import progress
-from reefcensus.survey.calibration import read_calibration
-from reefcensus.survey.config import CameraSection, SurveyConfig, load_config
-from reefcensus.survey.crs import local_crs, parse_crs
-from reefcensus.survey.mesh import mesh_summary, read_mesh
-from reefcensus.survey.navigation import (
-    NavigationReader,
-    Origin,
-    interpolate_poses_streamed,
-    iter_navigation,
-    navigation_to_world,
-    outside_span_error,
-)
-from reefcensus.survey.raster import open_raster, raster_summary
-from reefcensus.survey.tables import (
+from reefcensus.formats.calibration import read_calibration
+from reefcensus.formats.geotiff import open_raster, raster_summary
+from reefcensus.formats.mesh import mesh_summary, read_mesh
+from reefcensus.formats.navigation import NavigationReader, Origin, iter_navigation
+from reefcensus.formats.tables import (
     REJECTED_COLUMNS,
     ReadResult,
     Rejects,
@@ -37,6 +27,14 @@ from reefcensus.survey.tables import (
     numeric_columns,
     read_csv_text,
     reject_wrong_width,
+)
+from reefcensus.frames import euler_from_rotation_world
+from reefcensus.progress import progress
+from reefcensus.survey.config import CameraSection, SurveyConfig, load_config
+from reefcensus.survey.navigation import (
+    interpolate_poses_streamed,
+    navigation_to_world,
+    outside_span_error,
 )
 from reefcensus.types import Camera
 

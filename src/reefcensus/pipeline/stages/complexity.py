@@ -27,7 +27,7 @@ def run(ctx: Context) -> dict:
     names = [f"rugosity {s:g} m quadrats" for s in cc.sizes_m]
     if survey.dem_path is not None:
         # on the DEM's own grid: the same origin, the step a whole number of its cells
-        from reefcensus.survey.raster import open_raster
+        from reefcensus.formats.geotiff import open_raster
 
         with open_raster(survey.dem_path) as ds:
             z = ds.read(1, masked=True).astype(float).filled(np.nan)

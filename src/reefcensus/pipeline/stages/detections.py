@@ -69,7 +69,7 @@ def run(ctx: Context) -> dict:
             "or checkpoint (a detector, e.g. 'demo')",
             field="detections",
         )
-    from reefcensus.survey import read_annotations
+    from reefcensus.formats import read_annotations
 
     res = read_annotations(path, dc.format)
     det = res.table.copy()

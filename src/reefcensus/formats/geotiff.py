@@ -12,6 +12,7 @@ import rasterio
 from rasterio.windows import Window
 
 from reefcensus.errors import InputError
+from reefcensus.formats.registry import Format, register
 from reefcensus.progress import progress
 
 RASTER_SUFFIXES = (".tif", ".tiff", ".vrt", ".img")
@@ -246,3 +247,14 @@ def pixel_centre_to_world(transform, col: np.ndarray, row: np.ndarray) -> tuple[
 
     x, y = xy(transform, np.asarray(row), np.asarray(col), offset="center")
     return np.asarray(x, dtype=float), np.asarray(y, dtype=float)
+
+
+register(
+    Format(
+        kind="raster",
+        name="geotiff",
+        sniff=lambda path, head: path.suffix.lower() in RASTER_SUFFIXES,
+        read=open_raster,
+        description="GeoTIFF (and other rasters GDAL opens) through rasterio, read by windows",
+    )
+)

@@ -12,7 +12,8 @@ import numpy as np
 import trimesh
 
 from reefcensus.errors import InputError
-from reefcensus.survey.tables import read_text
+from reefcensus.formats.registry import Format, register
+from reefcensus.formats.tables import read_text
 
 MESH_SUFFIXES = (".ply", ".obj", ".stl", ".off", ".glb", ".gltf")
 
@@ -211,3 +212,15 @@ def grid_faces(ny: int, nx: int) -> np.ndarray:
     a, b = idx[:-1, :-1].ravel(), idx[:-1, 1:].ravel()
     c, d = idx[1:, :-1].ravel(), idx[1:, 1:].ravel()
     return np.concatenate([np.column_stack([a, b, d]), np.column_stack([a, d, c])])
+
+
+register(
+    Format(
+        kind="mesh",
+        name="mesh",
+        sniff=lambda path, head: path.suffix.lower() in MESH_SUFFIXES,
+        read=read_mesh,
+        write=write_mesh_ply,
+        description="PLY, OBJ, STL, OFF, glTF through trimesh (the file's vertex order kept)",
+    )
+)

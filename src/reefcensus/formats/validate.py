@@ -17,7 +17,7 @@ from typing import overload
 import numpy as np
 import pandas as pd
 
-from reefcensus.survey.tables import Rejects
+from reefcensus.formats.tables import Rejects
 
 #: Pixels may lie this far outside the image (reefcensus' pixel-centre convention: the image
 #: spans -0.5 .. width - 0.5) before a point or box is rejected: tools round box edges.

@@ -1,0 +1,120 @@
+"""BIIGLE CSV report."""
+
+from __future__ import annotations
+
+import json
+from os import PathLike
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from reefcensus.formats.detections import (
+    CORNER_TO_CENTRE,
+    csv_header,
+    detections_frame,
+)
+from reefcensus.formats.registry import Format, register
+from reefcensus.formats.tables import (
+    ReadResult,
+    Rejects,
+    read_csv_text,
+    reject_wrong_width,
+    require_columns,
+)
+from reefcensus.formats.validate import validate_detections
+
+# --------------------------------------------------------------------------- BIIGLE
+BIIGLE_COLUMNS = ["label_name", "filename", "shape_name", "points"]
+
+
+def read_biigle_csv(path: str | PathLike[str]) -> ReadResult:
+    """BIIGLE image-annotation CSV report (columns include ``label_name, image_id, filename,
+    shape_name, points, annotation_id``; ``points`` is a JSON list of pixel coordinates).
+    Point -> a zero-size box; Circle ``[x, y, r]`` -> its bounding box; Rectangle, Polygon,
+    LineString, Ellipse -> the bounding box of their points."""
+    rejects = Rejects(path)
+    raw = read_csv_text(path)
+    require_columns(raw, path, BIIGLE_COLUMNS, "BIIGLE CSV report")
+    keep = reject_wrong_width(raw, rejects)
+    rows = []
+    where = []
+    for i, rec in enumerate(raw.to_dict("records")):
+        line = int(rec["_line"])
+        if not keep[i]:
+            continue
+        shape = str(rec["shape_name"])
+        try:
+            pts = np.asarray(json.loads(str(rec["points"])), dtype=float).ravel()
+        except (json.JSONDecodeError, ValueError, TypeError):
+            rejects.add(line, "points", f"not a JSON list of numbers: {rec['points']!r}")
+            continue
+        if shape == "Circle" and pts.size == 3:
+            x, y, r = pts
+            box = (x - r, y - r, x + r, y + r)
+        elif (
+            shape in ("Point", "Rectangle", "Polygon", "LineString", "Line", "Ellipse")
+            and pts.size >= 2
+            and pts.size % 2 == 0
+        ):
+            xs, ys = pts[0::2], pts[1::2]
+            box = (xs.min(), ys.min(), xs.max(), ys.max())
+        else:
+            rejects.add(
+                line, "shape_name", f"shape {shape!r} with {pts.size} coordinates is not understood"
+            )
+            continue
+        if not np.all(np.isfinite(box)):
+            rejects.add(line, "points", "non-finite coordinates")
+            continue
+        u = pts[0] if shape in ("Point", "Circle") else (box[0] + box[2]) / 2
+        v = pts[1] if shape in ("Point", "Circle") else (box[1] + box[3]) / 2
+        label = str(rec["label_name"])
+        if not label or label == "<NA>":
+            rejects.add(line, "label_name", "missing label")
+            continue
+        rows.append(
+            {
+                "annotation_id": rec.get("annotation_id"),
+                "image_id": Path(str(rec["filename"])).stem,
+                "image_file": str(rec["filename"]),
+                "label": label,
+                "shape": shape,
+                "xmin": box[0] - CORNER_TO_CENTRE,
+                "ymin": box[1] - CORNER_TO_CENTRE,
+                "xmax": box[2] - CORNER_TO_CENTRE,
+                "ymax": box[3] - CORNER_TO_CENTRE,
+                "u": u - CORNER_TO_CENTRE,
+                "v": v - CORNER_TO_CENTRE,
+            }
+        )
+        where.append((line, ""))
+    table = detections_frame(
+        pd.DataFrame(
+            rows,
+            columns=[
+                "annotation_id",
+                "image_id",
+                "image_file",
+                "label",
+                "shape",
+                "xmin",
+                "ymin",
+                "xmax",
+                "ymax",
+                "u",
+                "v",
+            ],
+        )
+    )
+    keep_rows = validate_detections(table, where, rejects)
+    table = table.loc[keep_rows].reset_index(drop=True)
+    return ReadResult(table, rejects.frame(), "annotations", "biigle", {})
+
+
+def _sniff(path: Path, head: str | None) -> bool:
+    first = csv_header(path, head)
+    return first is not None and set(BIIGLE_COLUMNS) <= {c.strip() for c in first.split(",")}
+
+
+register(Format(kind="annotations", priority=40, name="biigle", sniff=_sniff, read=read_biigle_csv))

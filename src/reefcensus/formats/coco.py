@@ -1,0 +1,240 @@
+"""COCO JSON: instances files and detector results lists."""
+
+from __future__ import annotations
+
+import json
+from os import PathLike
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from reefcensus.errors import InputError
+from reefcensus.formats.detections import (
+    CORNER_TO_CENTRE,
+    detections_frame,
+)
+from reefcensus.formats.registry import Format, register
+from reefcensus.formats.tables import (
+    ReadResult,
+    Rejects,
+    read_text,
+)
+from reefcensus.formats.validate import validate_detections
+
+# --------------------------------------------------------------------------- COCO
+_COCO_KNOWN = {"id", "image_id", "category_id", "bbox", "score", "area", "segmentation"}
+
+
+def _coco_id(value, path, field: str):
+    """A COCO id: an integer or a string (never a float, list or missing)."""
+    if isinstance(value, bool) or not isinstance(value, int | str):
+        raise InputError(path, f"id {value!r} is not an integer or string", field=field)
+    return value
+
+
+def read_coco(path: str | PathLike[str]) -> ReadResult:
+    """COCO object-detection JSON (``images``, ``annotations`` with ``bbox [x, y, w, h]``,
+    ``categories``), or a COCO *results* list (``[{image_id, category_id, bbox, score}]``,
+    as detectors write for ``COCO.loadRes``: labels are the category ids, images the image
+    ids).  ``score`` is kept when present, and ``iscrowd`` (evaluation skips crowd boxes as
+    pycocotools does).
+
+    Whole-file errors: not JSON, a missing list, an image or category without a valid id,
+    repeated image or category ids.  Rejected annotations (file, ``annotations[k].field``,
+    reason): not an object, unknown image or category, a bbox that is not 4 finite numbers
+    with positive size inside the image, a score that is not a number in [0, 1].
+    """
+    path = Path(path)
+    try:
+        data = json.loads(read_text(path))
+    except json.JSONDecodeError as exc:
+        raise InputError(path, f"not valid JSON: {exc.msg}", line=exc.lineno) from None
+    results = isinstance(data, list)
+    if results:
+        data = {"images": None, "annotations": data, "categories": None}
+    elif not isinstance(data, dict):
+        raise InputError(path, "top level is not an object", expected="a COCO JSON object")
+    keys = ("annotations",) if results else ("images", "annotations", "categories")
+    for key in keys:
+        if not isinstance(data.get(key), list):
+            raise InputError(
+                path,
+                f"no '{key}' list",
+                field=key,
+                expected="COCO keys images, annotations, categories (or a results list)",
+            )
+    rejects = Rejects(path)
+    images: dict = {}
+    categories: dict = {}
+    if not results:
+        for k, im in enumerate(data["images"]):
+            if not isinstance(im, dict) or "id" not in im or "file_name" not in im:
+                raise InputError(
+                    path,
+                    f"image entry without id/file_name: {str(im)[:80]}",
+                    field=f"images[{k}]",
+                    expected="{id, file_name[, width, height]}",
+                )
+            iid = _coco_id(im["id"], path, f"images[{k}].id")
+            if iid in images:
+                raise InputError(
+                    path,
+                    f"image id {iid!r} is used twice (file names {images[iid]['file_name']!r}, "
+                    f"{im['file_name']!r}): its annotations cannot be told apart",
+                    field=f"images[{k}].id",
+                    expected="unique image ids",
+                )
+            images[iid] = im
+        for k, c in enumerate(data["categories"]):
+            if not isinstance(c, dict) or "id" not in c:
+                raise InputError(
+                    path,
+                    f"category without an id: {str(c)[:80]}",
+                    field=f"categories[{k}]",
+                    expected="{id, name}",
+                )
+            cid = _coco_id(c["id"], path, f"categories[{k}].id")
+            if cid in categories:
+                raise InputError(
+                    path, f"category id {cid!r} is used twice", field=f"categories[{k}].id"
+                )
+            categories[cid] = str(c.get("name", cid))
+    rows = []
+    where = []
+    for k, ann in enumerate(data["annotations"]):
+        at = f"annotations[{k}]"
+        if not isinstance(ann, dict):
+            rejects.add(None, at, f"annotation is not an object: {str(ann)[:60]!r}")
+            continue
+        image_id, category_id = ann.get("image_id"), ann.get("category_id")
+        if not isinstance(image_id, int | str) or isinstance(image_id, bool):
+            rejects.add(None, f"{at}.image_id", f"image_id {image_id!r} is not an id")
+            continue
+        if not isinstance(category_id, int | str) or isinstance(category_id, bool):
+            rejects.add(None, f"{at}.category_id", f"category_id {category_id!r} is not an id")
+            continue
+        if not results and image_id not in images:
+            rejects.add(None, f"{at}.image_id", f"unknown image_id {image_id!r}")
+            continue
+        if not results and category_id not in categories:
+            rejects.add(None, f"{at}.category_id", f"unknown category_id {category_id!r}")
+            continue
+        bbox = ann.get("bbox")
+        try:
+            if not isinstance(bbox, list) or len(bbox) != 4:
+                raise TypeError
+            x, y, w, h = (float(b) for b in bbox)
+        except (TypeError, ValueError):
+            rejects.add(None, f"{at}.bbox", f"bbox is not [x, y, w, h]: {str(bbox)[:60]}")
+            continue
+        score = ann.get("score", 1.0)
+        if isinstance(score, bool) or not isinstance(score, int | float):
+            rejects.add(None, f"{at}.score", f"score {str(score)[:40]!r} is not a number")
+            continue
+        crowd = ann.get("iscrowd", 0)
+        if crowd not in (0, 1):
+            rejects.add(None, f"{at}.iscrowd", f"iscrowd {str(crowd)[:20]!r} is not 0 or 1")
+            continue
+        im = images.get(image_id, {})
+        file_name = str(im.get("file_name", image_id))
+        size = []
+        for dim in ("width", "height"):
+            v = im.get(dim)
+            size.append(
+                float(v) if isinstance(v, int | float) and not isinstance(v, bool) else np.nan
+            )
+        rows.append(
+            {
+                **{key: v for key, v in ann.items() if key not in _COCO_KNOWN | {"iscrowd"}},
+                "annotation_id": ann.get("id", k),
+                "coco_image_id": image_id,
+                "category_id": category_id,
+                "image_id": Path(file_name).stem if not results else str(image_id),
+                "image_file": file_name if not results else None,
+                "label": categories[category_id] if not results else str(category_id),
+                "score": float(score),
+                "iscrowd": int(crowd),
+                "xmin": x - CORNER_TO_CENTRE,
+                "ymin": y - CORNER_TO_CENTRE,
+                "xmax": x + w - CORNER_TO_CENTRE,
+                "ymax": y + h - CORNER_TO_CENTRE,
+                "image_width": size[0],
+                "image_height": size[1],
+            }
+        )
+        where.append((None, f"{at}."))
+    base = [
+        "annotation_id",
+        "coco_image_id",
+        "category_id",
+        "image_id",
+        "image_file",
+        "label",
+        "score",
+        "iscrowd",
+        "xmin",
+        "ymin",
+        "xmax",
+        "ymax",
+        "image_width",
+        "image_height",
+    ]
+    extra = sorted({key for r in rows for key in r} - set(base))
+    table = detections_frame(pd.DataFrame(rows, columns=base + extra))
+    keep = validate_detections(
+        table,
+        where,
+        rejects,
+        positive_size=True,
+        width=table["image_width"].to_numpy(float),
+        height=table["image_height"].to_numpy(float),
+    )
+    table = table.loc[keep].reset_index(drop=True)
+    meta = (
+        {"images": int(table["image_id"].nunique()), "categories": sorted(set(table["label"]))}
+        if results
+        else {"images": len(images), "categories": sorted(categories.values())}
+    )
+    return ReadResult(
+        table, rejects.frame(), "annotations", "coco-results" if results else "coco", meta
+    )
+
+
+def read_coco_images(path: str | PathLike[str]) -> pd.DataFrame:
+    """The ``images`` of a COCO file, with or without annotations: ``image_id`` (the file
+    name's stem, as :func:`read_coco` gives it), ``file_name``, ``width``, ``height`` and
+    ``coco_id`` (the file's own id), for writing every image back with its id."""
+    data = json.loads(Path(path).read_text(encoding="utf-8"))
+    rows = [
+        {
+            "image_id": Path(im["file_name"]).stem,
+            "file_name": im["file_name"],
+            "width": im.get("width"),
+            "height": im.get("height"),
+            "coco_id": im["id"],
+        }
+        for im in data.get("images", [])
+    ]
+    return pd.DataFrame(rows, columns=["image_id", "file_name", "width", "height", "coco_id"])
+
+
+def _sniff(path: Path, head: str | None) -> bool:
+    if head is None or path.suffix.lower() != ".json":
+        return False
+    start = head.lstrip()[:1]
+    if start == "{":  # a big COCO file's "annotations" may start after its first 64 KB
+        return '"annotations"' in head or ('"images"' in head and '"file_name"' in head)
+    return start == "[" and '"image_id"' in head and '"bbox"' in head  # a results list
+
+
+register(
+    Format(
+        kind="annotations",
+        priority=10,
+        name="coco",
+        sniff=_sniff,
+        read=read_coco,
+        description="COCO instances JSON and detector results lists",
+    )
+)
