@@ -4,8 +4,9 @@ import numpy as np
 import pytest
 
 from reefcensus.errors import InputError
+from reefcensus.formats.coco import write_coco
 from reefcensus.formats.detections import read_annotations
-from reefcensus.report.writers import write_coco, write_viame_csv
+from reefcensus.formats.viame import write_viame_csv
 
 
 def coco_doc():

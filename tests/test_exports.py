@@ -16,9 +16,9 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
 
-from reefcensus.formats.coco import read_coco_images
+from reefcensus.formats.coco import read_coco_images, write_coco
 from reefcensus.pipeline.run import PipelineConfig, run_pipeline
-from reefcensus.report.writers import write_coco, write_parquet
+from reefcensus.report.writers import write_parquet
 from reefcensus.survey import load_survey, read_annotations
 
 # format-valid WoRMS LSIDs for the tests only (not the real AphiaIDs of these species)

@@ -418,7 +418,7 @@ class AnnotationStore:
     def export_bytes(self, fmt: str) -> bytes:
         """The export as bytes, written nowhere: ``coco`` (boxes; points as fixed-size
         boxes) or ``points`` (the point CSV)."""
-        from reefcensus.report.writers import coco_document
+        from reefcensus.formats.coco import coco_document
 
         if fmt not in ("coco", "points"):
             raise AnnotationError(f"unknown export format {fmt!r} (coco or points)", status=400)

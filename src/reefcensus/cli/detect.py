@@ -222,7 +222,8 @@ def predict(
 ) -> None:
     """Detect targets in raw images (a folder or a survey's images) or in a photomosaic."""
     from reefcensus.detect.predict import predict_images, predict_images_dask, predict_mosaic
-    from reefcensus.report.writers import write_coco, write_table
+    from reefcensus.formats.coco import write_coco
+    from reefcensus.report.writers import write_table
 
     if sum(x is not None for x in (images, survey, mosaic)) != 1:
         raise ReefcensusError("give exactly one of --images, --survey and --mosaic")

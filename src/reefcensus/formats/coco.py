@@ -10,6 +10,7 @@ import numpy as np
 import pandas as pd
 
 from reefcensus.errors import InputError
+from reefcensus.fileio import atomic_path
 from reefcensus.formats.detections import (
     CORNER_TO_CENTRE,
     detections_frame,
@@ -19,6 +20,7 @@ from reefcensus.formats.tables import (
     ReadResult,
     Rejects,
     read_text,
+    require_table_columns,
 )
 from reefcensus.formats.validate import validate_detections
 
@@ -219,6 +221,151 @@ def read_coco_images(path: str | PathLike[str]) -> pd.DataFrame:
     return pd.DataFrame(rows, columns=["image_id", "file_name", "width", "height", "coco_id"])
 
 
+# --------------------------------------------------------------------------- writer
+def _first_per_image(detections: pd.DataFrame, column: str) -> dict:
+    """``image_id -> value`` of ``column`` (its first non-null value per image)."""
+    if column not in detections:
+        return {}
+    d = detections[["image_id", column]].dropna()
+    return dict(zip(d["image_id"], d[column], strict=True)) if len(d) else {}
+
+
+def coco_ids(names: list, known: dict, *, what: str, start: int = 1) -> dict:
+    """Integer ids for ``names``: the ``known`` ones kept (the source's ids), the others
+    numbered after the largest id in use.  Two names with one id is an error."""
+    out: dict = {}
+    for n in names:
+        if n in known and pd.notna(known[n]):
+            out[n] = int(known[n])
+    clash = pd.Series(out).duplicated(keep=False) if out else pd.Series(dtype=bool)
+    if clash.any():
+        raise InputError(
+            None,
+            f"COCO export: {what} {sorted(map(str, clash[clash].index))} share an id",
+            expected=f"one id per {what}",
+        )
+    nxt = max([start - 1, *out.values()]) + 1
+    for n in names:
+        if n not in out:
+            out[n], nxt = nxt, nxt + 1
+    return out
+
+
+def write_coco(
+    detections: pd.DataFrame,
+    path: str | PathLike[str],
+    *,
+    images: pd.DataFrame | None = None,
+    categories: dict[str, int] | None = None,
+    image_sizes: dict[str, tuple[int, int]] | None = None,
+    include_score: bool = True,
+) -> Path:
+    """Detections to COCO JSON (pixel corner origin; the 0.5 px shift is applied).
+
+    Parameters
+    ----------
+    detections : DataFrame
+        ``image_id, label, xmin, ymin, xmax, ymax`` (+ ``score``; + ``category_id``,
+        ``coco_image_id``, ``image_file``, ``image_width``, ``image_height`` and
+        ``annotation_id`` as :func:`~reefcensus.formats.coco.read_coco` gives them).
+    images : DataFrame, optional
+        Every image to list, with or without detections: ``image_id`` and optionally
+        ``file_name``, ``width``, ``height``, ``coco_id``.  Images only in ``detections``
+        are listed after them.
+    categories : dict, optional
+        ``label -> category id``; default: the detections' ``category_id`` where they have
+        one, the other labels numbered after the largest (in label order).
+    image_sizes : dict, optional
+        ``image_id -> (width, height)``, for images whose size neither table gives.
+
+    Ids are kept wherever the source gave them (image ``coco_id``/``coco_image_id``,
+    ``category_id``, ``annotation_id``), so an export evaluates against its source with the
+    ids as written; the others are numbered after the largest in use.
+    """
+    doc = coco_document(
+        detections,
+        images=images,
+        categories=categories,
+        image_sizes=image_sizes,
+        include_score=include_score,
+    )
+    with atomic_path(path) as tmp:
+        tmp.write_text(json.dumps(doc, indent=1), encoding="utf-8")
+    return Path(path)
+
+
+def coco_document(
+    detections: pd.DataFrame,
+    *,
+    images: pd.DataFrame | None = None,
+    categories: dict[str, int] | None = None,
+    image_sizes: dict[str, tuple[int, int]] | None = None,
+    include_score: bool = True,
+) -> dict:
+    """The COCO JSON document of :func:`write_coco`, not written anywhere."""
+    require_table_columns(
+        detections, ["image_id", "label", "xmin", "ymin", "xmax", "ymax"], "COCO export"
+    )
+    d = detections.reset_index(drop=True)
+    listed = (
+        pd.DataFrame(columns=["image_id"])
+        if images is None
+        else images.drop_duplicates("image_id").reset_index(drop=True)
+    )
+    names = list(dict.fromkeys([*listed["image_id"], *d["image_id"]]))
+    by = listed.set_index("image_id")
+    known_ids = _first_per_image(d, "coco_image_id")
+    if "coco_id" in listed:
+        known_ids.update(by["coco_id"].dropna().to_dict())
+    image_ids = coco_ids(names, known_ids, what="images")
+    files = _first_per_image(d, "image_file")
+    widths, heights = _first_per_image(d, "image_width"), _first_per_image(d, "image_height")
+    for n, (w, h) in (image_sizes or {}).items():
+        widths.setdefault(n, w)
+        heights.setdefault(n, h)
+    for col, into in (("file_name", files), ("width", widths), ("height", heights)):
+        if col in listed:
+            into.update(by[col].dropna().to_dict())
+    entries = []
+    for n in names:
+        entry: dict = {"id": image_ids[n], "file_name": str(files.get(n, n))}
+        if n in widths and n in heights:
+            entry["width"], entry["height"] = int(widths[n]), int(heights[n])
+        entries.append(entry)
+    labels = sorted(d["label"].astype(str).unique())
+    known_cats = dict(categories or {})
+    if "category_id" in d:
+        cd = d[["label", "category_id"]].dropna().drop_duplicates("label")
+        for lab, cid in zip(cd["label"].astype(str), cd["category_id"], strict=True):
+            known_cats.setdefault(lab, int(cid))
+    cat = coco_ids(
+        list(dict.fromkeys([*(categories or {}), *labels])), known_cats, what="categories"
+    )
+    ann_known = dict(enumerate(d["annotation_id"])) if "annotation_id" in d else {}
+    ann_ids = coco_ids(list(range(len(d))), ann_known, what="annotations")
+    anns = []
+    for k, r in enumerate(d.to_dict("records")):
+        x0, y0 = r["xmin"] + CORNER_TO_CENTRE, r["ymin"] + CORNER_TO_CENTRE
+        w, h = r["xmax"] - r["xmin"], r["ymax"] - r["ymin"]
+        ann = {
+            "id": ann_ids[k],
+            "image_id": image_ids[r["image_id"]],
+            "category_id": cat[str(r["label"])],
+            "bbox": [float(x0), float(y0), float(w), float(h)],
+            "area": float(w * h),
+            "iscrowd": 0,
+        }
+        if include_score and "score" in r:
+            ann["score"] = float(r["score"])
+        anns.append(ann)
+    doc = {
+        "images": entries,
+        "annotations": anns,
+        "categories": [{"id": i, "name": n} for n, i in sorted(cat.items(), key=lambda t: t[1])],
+    }
+    return doc
+
+
 def _sniff(path: Path, head: str | None) -> bool:
     if head is None or path.suffix.lower() != ".json":
         return False
@@ -234,6 +381,7 @@ register(
         priority=10,
         name="coco",
         sniff=_sniff,
+        write=write_coco,
         read=read_coco,
         description="COCO instances JSON and detector results lists",
     )

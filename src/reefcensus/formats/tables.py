@@ -492,3 +492,12 @@ def require_columns(
             line=1,
             expected=f"columns {required}",
         )
+
+
+def require_table_columns(df: pd.DataFrame, columns: list[str], what: str) -> None:
+    """:class:`InputError` naming the columns a table to be written lacks."""
+    missing = [c for c in columns if c not in df.columns]
+    if missing:
+        raise InputError(
+            None, f"{what}: table lacks column(s) {missing}", expected=f"columns {columns}"
+        )

@@ -9,6 +9,7 @@ import numpy as np
 import pandas as pd
 
 from reefcensus.errors import InputError
+from reefcensus.fileio import atomic_path
 from reefcensus.formats.detections import (
     CORNER_TO_CENTRE,
     csv_header,
@@ -19,6 +20,7 @@ from reefcensus.formats.tables import (
     ReadResult,
     Rejects,
     read_text,
+    require_table_columns,
 )
 from reefcensus.formats.validate import validate_detections
 
@@ -107,6 +109,74 @@ def read_viame_csv(path: str | PathLike[str]) -> ReadResult:
     return ReadResult(table, rejects.frame(), "annotations", "viame", {})
 
 
+# --------------------------------------------------------------------------- writer
+VIAME_HEADER = (
+    "# 1: Detection or Track-id,2: Video or Image Identifier,3: Unique Frame Identifier,"
+    "4-7: Img-bbox(TL_x,TL_y,BR_x,BR_y),8: Detection or Length Confidence,"
+    "9: Target Length (0 or -1 if invalid),10-11+: Repeated Species,Confidence Pairs"
+)
+
+
+def write_viame_csv(
+    detections: pd.DataFrame,
+    path: str | PathLike[str],
+    *,
+    frames: dict[str, int] | None = None,
+    track_column: str = "individual_id",
+) -> Path:
+    """Detections to VIAME CSV.
+
+    Column 1 (track id) is ``track_column`` (the pipeline's individual id); column 3 (frame)
+    is the image's index in the survey, ``frames[image_id]`` (0 for the first image), or
+    the table's ``frame`` column; a detection without either is an error, never a number
+    made up from the rows.
+    """
+    require_table_columns(
+        detections,
+        ["image_id", "label", "score", "xmin", "ymin", "xmax", "ymax", track_column],
+        "VIAME export",
+    )
+    files = detections["image_file"] if "image_file" in detections else detections["image_id"]
+    if frames is not None:
+        frame = detections["image_id"].map(frames)
+    elif "frame" in detections:
+        frame = detections["frame"]
+    else:
+        raise InputError(
+            None, "VIAME export: no frame numbers", expected="frames= or a frame column"
+        )
+    bad = frame.isna() | detections[track_column].isna()
+    if bad.any():
+        r = detections[bad].iloc[0]
+        raise InputError(
+            None,
+            f"VIAME export: image {r['image_id']!r} has no frame number or a detection has "
+            f"no {track_column}",
+            expected="every image in the survey, every detection in an individual",
+        )
+    lines = [VIAME_HEADER]
+    rows = zip(detections.to_dict("records"), detections[track_column], frame, files, strict=True)
+    for r, tr, fr, fname in rows:
+        box = [r[k] + CORNER_TO_CENTRE for k in ("xmin", "ymin", "xmax", "ymax")]
+        lines.append(
+            ",".join(
+                [
+                    str(int(tr)),
+                    str(fname),
+                    str(int(fr)),
+                    *(f"{b:.3f}" for b in box),
+                    f"{r['score']:.6g}",
+                    "-1",
+                    str(r["label"]),
+                    f"{r['score']:.6g}",
+                ]
+            )
+        )
+    with atomic_path(path) as tmp:
+        tmp.write_text("\n".join(lines) + "\n", encoding="utf-8")
+    return Path(path)
+
+
 def _sniff(path: Path, head: str | None) -> bool:
     first = csv_header(path, head)
     if first is None:
@@ -123,4 +193,13 @@ def _sniff(path: Path, head: str | None) -> bool:
     return False
 
 
-register(Format(kind="annotations", priority=20, name="viame", sniff=_sniff, read=read_viame_csv))
+register(
+    Format(
+        kind="annotations",
+        priority=20,
+        name="viame",
+        sniff=_sniff,
+        read=read_viame_csv,
+        write=write_viame_csv,
+    )
+)

@@ -157,7 +157,7 @@ def export_run(
     det = t.detections
     out = Path(output)
     if fmt == "coco":
-        from reefcensus.report.writers import write_coco
+        from reefcensus.formats.coco import write_coco
 
         images = survey_images(t.survey, det)
         source = _source_coco_images(t)
@@ -166,7 +166,7 @@ def export_run(
         write_coco(det, out, images=images, categories=dict(opts.categories))
         return {"format": fmt, "path": str(out), "images": len(images), "annotations": len(det)}
     if fmt == "viame":
-        from reefcensus.report.writers import write_viame_csv
+        from reefcensus.formats.viame import write_viame_csv
 
         owner = individual_of_detection(t.individuals)
         images = survey_images(t.survey, det)
