@@ -129,16 +129,16 @@ elif what == "inspect":
 elif what == "info":
     from reefcensus.survey import load_survey
     out["images"] = load_survey(path).info(show_progress=False)["images"]
-elif what == "localise":
-    from reefcensus.localise import localise
-    from reefcensus.report.writers import write_table
-    from reefcensus.survey import load_survey, read_annotations
-    survey = load_survey(path)
-    detections = read_annotations(sys.argv[3]).table
-    loc = localise(detections, survey)
-    write_table(loc, sys.argv[4], survey.crs, layer="localised")
-    out["detections"] = len(loc)
-    out["hits"] = int((loc["status"] == "hit").sum())
+elif what == "localise":  # the command, as a user runs it (its --json line on stdout)
+    import contextlib, io
+    from reefcensus.cli import main
+    sys.argv = ["reefcensus", "localise", path, sys.argv[3], "-o", sys.argv[4], "--json"]
+    printed = io.StringIO()
+    with contextlib.redirect_stdout(printed), contextlib.suppress(SystemExit):
+        main()
+    result = json.loads(printed.getvalue().strip().splitlines()[-1])
+    out["detections"] = result["detections"]
+    out["hits"] = result["status"]["hit"]
 out.update(peak_rss_mb=peak_mb(), import_rss_mb=floor, seconds=time.perf_counter() - t0)
 print(json.dumps(out))
 """
@@ -173,7 +173,8 @@ def bench_navigation_memory() -> dict:
 
     - a long dive: an oplab vehicle navigation of 10^7 rows at 50 Hz (no image names) with
       an image list (one image every 2 s) and 10^6 point detections: ``inspect`` of the
-      navigation, ``load_survey(...).info()``, and ``localise`` (flat seafloor, Parquet out);
+      navigation, ``load_survey(...).info()``, and the ``reefcensus localise`` command (flat
+      seafloor, Parquet out);
       against a bare ``pyarrow.csv.read_csv`` of the same navigation;
     - per-image navigation files of 10^6 rows (oplab CSV and ACFR ``stereo_pose_est.data``)
       read with ``read_navigation``, against a bare ``pandas.read_csv``.

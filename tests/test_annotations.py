@@ -166,3 +166,26 @@ def test_a_parquet_detections_table_reads_back_with_bad_rows_rejected(write, tmp
     table.drop(columns=["label"]).to_parquet(tmp_path / "nolabel.parquet")
     with pytest.raises(InputError, match=r"nolabel\.parquet: columns"):
         read_annotations(tmp_path / "nolabel.parquet")
+
+
+def test_point_csv_in_pieces_is_the_whole_file(write, monkeypatch):
+    import pandas as pd
+
+    from reefcensus.formats import tables
+    from reefcensus.formats.points import read_point_csv
+
+    rows = ["image_id,u,v,label,score,track_id"]
+    for i in range(300):
+        rows.append(f"img{i % 7},{i % 640}.5,{(3 * i) % 480},urchin,{(i % 10) / 10},{i // 3}")
+    rows[40] = "img5,abc,10,urchin,0.5,13"  # line 41: not a number
+    rows[200] = "img1,10,10,urchin,1.7,66"  # line 201: score outside [0, 1]
+    p = write("points.csv", "\n".join(rows) + "\n")
+    whole = read_point_csv(p)
+    monkeypatch.setattr(tables, "CHUNK_BYTES", 500)
+    pieced = read_point_csv(p)
+    pd.testing.assert_frame_equal(pieced.table, whole.table)
+    pd.testing.assert_frame_equal(pieced.rejected, whole.rejected)
+    assert pieced.rejected["line"].tolist() == [41, 201]
+    # detection ids run on across the pieces: numbered after the unreadable row is dropped,
+    # before the box and score checks (the 1.7 score keeps its id, 198, unused)
+    assert pieced.table["detection_id"].tolist() == [i for i in range(299) if i != 198]

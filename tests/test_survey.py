@@ -177,3 +177,39 @@ def test_long_navigation_is_read_in_pieces_with_the_same_poses(tmp_path, monkeyp
     reasons = pieced.rejected["reason"]
     assert reasons.str.contains("abc").sum() == 1
     assert reasons.str.startswith("no_pose").sum() == 11
+
+
+def test_localise_command_reads_detections_in_pieces(tmp_path, monkeypatch):
+    """`reefcensus localise` reads a point CSV a piece at a time and writes the Parquet
+    output piece by piece: the same rows as localising the whole table through the API."""
+    import json
+
+    from typer.testing import CliRunner
+
+    from reefcensus.cli import app
+    from reefcensus.formats import read_annotations, tables
+    from reefcensus.localise import localise
+
+    nav = "timestamp,x,y,depth,roll,pitch,heading,altitude\n" + "".join(
+        f"{100 + i},{i},0,10,0,0,0,2\n" for i in range(20)
+    )
+    images = "path,timestamp\n" + "".join(f"i{k}.jpg,{100 + k}\n" for k in range(20))
+    p = _write_survey(tmp_path, BASE + '[images]\nlist = "images.csv"\n', nav, images)
+    rows = ["image_id,u,v,label"] + [
+        f"i{k % 25},{(37 * k) % 640},{(11 * k) % 480},urchin" for k in range(400)
+    ]  # images i20..i24 are not in the survey: no_pose
+    dets = tmp_path / "dets.csv"
+    dets.write_text("\n".join(rows) + "\n")
+    expected = localise(read_annotations(dets).table, load_survey(p), flat_seafloor=True)
+    monkeypatch.setattr(tables, "CHUNK_BYTES", 1000)  # about 60 detections a piece
+    out = tmp_path / "loc.parquet"
+    r = CliRunner().invoke(app, ["localise", str(p), str(dets), "-o", str(out), "--json"])
+    assert r.exit_code == 0, r.output
+    summary = json.loads(r.stdout)
+    assert summary["detections"] == 400
+    assert summary["status"] == {"hit": 320, "miss": 0, "no_pose": 80, "outside": 0}
+    back = pd.read_parquet(out)
+    pd.testing.assert_frame_equal(back, expected, check_dtype=False)
+    hit = back[back["status"] == "hit"]
+    # 2 m above a flat seafloor, looking down: the image centre lands under the vehicle
+    np.testing.assert_allclose(hit["z"], -12.0, atol=1e-9)

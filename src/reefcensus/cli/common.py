@@ -87,15 +87,30 @@ def _about(*inputs: object) -> Iterator[None]:
 
 
 def _read_detections(path: Path):
-
     from reefcensus.formats import read_annotations
 
     result = read_annotations(path)
-    if len(result.rejected):
-        err.print(
-            f"{len(result.rejected)} annotation rows rejected while reading {path}", highlight=False
-        )
+    _say_rejected(len(result.rejected), path)
     return result.table
+
+
+def _say_rejected(n: int, path: Path) -> None:
+    if n:
+        err.print(f"{n} annotation rows rejected while reading {path}", highlight=False)
+
+
+def _detection_pieces(path: Path):
+    """The detections of a file in pieces (a point CSV is read a piece at a time; any other
+    format whole), and a function giving the number of rows rejected once they are read."""
+    from reefcensus.formats import read_annotations, resolve
+    from reefcensus.formats.points import iter_point_csv
+    from reefcensus.formats.tables import Rejects
+
+    if path.exists() and resolve(path, "annotations").name == "points":
+        rejects = Rejects(path)
+        return iter_point_csv(path, rejects), lambda: len(rejects)
+    result = read_annotations(path)
+    return iter([result.table]), lambda: len(result.rejected)
 
 
 def _must_be_file(path: Path, what: str) -> None:

@@ -8,7 +8,15 @@ from typing import Annotated
 import typer
 
 from reefcensus.cli.app import app
-from reefcensus.cli.common import JsonFlag, Output, SurveyArg, _emit, _read_detections
+from reefcensus.cli.common import (
+    JsonFlag,
+    Output,
+    SurveyArg,
+    _detection_pieces,
+    _emit,
+    _read_detections,
+    _say_rejected,
+)
 from reefcensus.errors import ReefcensusError
 
 
@@ -34,24 +42,49 @@ def localise(
 ) -> None:
     """Place detections on the reef: mosaic pixels via the GeoTIFF, image pixels by ray casting."""
     from reefcensus.localise import localise as run_localise
-    from reefcensus.report.writers import write_table
+    from reefcensus.report.writers import write_table, write_table_pieces
     from reefcensus.survey import load_survey
 
     s = load_survey(survey)
-    table = _read_detections(detections)
-    loc = run_localise(
-        table,
-        s,
-        convention=convention,
-        flat_seafloor=True if flat_seafloor else None,
-        workers=workers,
-        scheduler=scheduler,
-    )
-    write_table(loc, output, s.crs, layer="localised")
-    counts = loc["status"].value_counts().to_dict()
+    flat = True if flat_seafloor else None
+    if workers is not None or scheduler is not None:
+        table = _read_detections(detections)
+        loc = run_localise(
+            table,
+            s,
+            convention=convention,
+            flat_seafloor=flat,
+            workers=workers,
+            scheduler=scheduler,
+        )
+        write_table(loc, output, s.crs, layer="localised")
+        n_detections, counts = len(table), loc["status"].value_counts().to_dict()
+    else:  # a piece of the detections at a time: 10^6 detections never in memory at once
+        from collections import Counter
+
+        from reefcensus.localise.raycast import make_raycaster
+
+        pieces, rejected = _detection_pieces(detections)
+        use_mesh = s.mesh_path is not None and not flat_seafloor
+        raycaster = make_raycaster(s.mesh) if use_mesh else None
+        tally: Counter = Counter()
+        sizes = []
+
+        def localised():
+            for piece in pieces:
+                loc = run_localise(
+                    piece, s, convention=convention, flat_seafloor=flat, raycaster=raycaster
+                )
+                sizes.append(len(piece))
+                tally.update(loc["status"].value_counts().to_dict())
+                yield loc
+
+        write_table_pieces(localised(), output, s.crs, layer="localised")
+        _say_rejected(rejected(), detections)
+        n_detections, counts = sum(sizes), dict(tally)
     status = {k: int(counts.get(k, 0)) for k in ("hit", "miss", "no_pose", "outside")}
     result = {
-        "detections": len(table),
+        "detections": n_detections,
         "output": str(output),
         "convention": convention,
         "status": status,
@@ -60,7 +93,7 @@ def localise(
         result,
         as_json,
         [
-            f"{len(table)} detections -> {output}: "
+            f"{n_detections} detections -> {output}: "
             + ", ".join(f"{k} {v}" for k, v in status.items())
         ],
     )

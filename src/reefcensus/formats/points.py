@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from collections.abc import Iterator
 from os import PathLike
 from pathlib import Path
 
@@ -17,8 +18,8 @@ from reefcensus.formats.registry import Format, register
 from reefcensus.formats.tables import (
     ReadResult,
     Rejects,
+    iter_csv_text,
     numeric_columns,
-    read_csv_text,
     reject_wrong_width,
     require_columns,
 )
@@ -33,9 +34,39 @@ def read_point_csv(path: str | PathLike[str], *, box_size_px: float | None = Non
     ``xmin, ymin, xmax, ymax`` (a detections table saved as CSV keeps its boxes), any other
     columns, kept as text], pixels in reefcensus' convention.  ``box_size_px`` turns each
     point into a square box centred on it (the thesis's one-click annotation); without it
-    boxes have zero size."""
+    boxes have zero size.  (:func:`iter_point_csv` gives the table piece by piece.)"""
     rejects = Rejects(path)
-    raw = read_csv_text(path)
+    pieces = list(iter_point_csv(path, rejects, box_size_px=box_size_px))
+    table = pieces[0] if len(pieces) == 1 else pd.concat(pieces, ignore_index=True)
+    return ReadResult(table, rejects.frame(), "annotations", "points", {})
+
+
+def iter_point_csv(
+    path: str | PathLike[str], rejects: Rejects, *, box_size_px: float | None = None
+) -> Iterator[pd.DataFrame]:
+    """The detections table of a point CSV (:func:`read_point_csv`) in pieces of about
+    :data:`~reefcensus.formats.tables.CHUNK_BYTES` of the file (detection ids run on across
+    pieces); rejected rows go to ``rejects``."""
+    if box_size_px is not None and not box_size_px > 0:
+        raise InputError(
+            path,
+            f"box_size_px = {box_size_px}",
+            field="box_size_px",
+            expected="a positive size in pixels",
+        )
+    first_id = 0
+    for raw in iter_csv_text(path):
+        table, first_id = _point_piece(path, raw, rejects, box_size_px, first_id)
+        yield table
+
+
+def _point_piece(
+    path: str | PathLike[str],
+    raw: pd.DataFrame,
+    rejects: Rejects,
+    box_size_px: float | None,
+    first_id: int,
+) -> tuple[pd.DataFrame, int]:
     require_columns(raw, path, POINT_COLUMNS, "point CSV")
     keep = reject_wrong_width(raw, rejects)
     lines = raw["_line"].to_numpy()
@@ -54,13 +85,6 @@ def read_point_csv(path: str | PathLike[str], *, box_size_px: float | None = Non
         for i in np.flatnonzero(keep & empty):
             rejects.add(int(lines[i]), col, f"missing {col}")
             keep[i] = False
-    if box_size_px is not None and not box_size_px > 0:
-        raise InputError(
-            path,
-            f"box_size_px = {box_size_px}",
-            field="box_size_px",
-            expected="a positive size in pixels",
-        )
     half = 0.0 if box_size_px is None else box_size_px / 2.0
     df = values.loc[keep].copy()
     if "score" in df:
@@ -75,10 +99,12 @@ def read_point_csv(path: str | PathLike[str], *, box_size_px: float | None = Non
     for col in raw.columns:  # extra columns (e.g. a target or track id) travel along
         if col not in df.columns and col != "_line":
             df[col] = raw.loc[keep, col].astype(str)
-    table = detections_frame(df.reset_index(drop=True))
+    df = df.reset_index(drop=True)
+    if "detection_id" not in df:  # numbered on from the pieces before
+        df.insert(0, "detection_id", np.arange(first_id, first_id + len(df), dtype=np.int64))
+    table = detections_frame(df)
     ok_rows = validate_detections(table, FileLines(lines[keep]), rejects)
-    table = table.loc[ok_rows].reset_index(drop=True)
-    return ReadResult(table, rejects.frame(), "annotations", "points", {})
+    return table.loc[ok_rows].reset_index(drop=True), first_id + len(df)
 
 
 def read_detections_parquet(path: str | PathLike[str]) -> ReadResult:

@@ -54,7 +54,9 @@ def localised_frame(detections: pd.DataFrame, n: int) -> pd.DataFrame:
     )
     for c in CARRIED:
         if c in detections:
-            out[c] = detections[c].to_numpy()
+            col = detections[c]
+            # text stays in its (Arrow) string array: 10^6 labels as Python strings are 60 MB
+            out[c] = col.array if isinstance(col.dtype, pd.StringDtype) else col.to_numpy()
     return out
 
 

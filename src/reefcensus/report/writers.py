@@ -7,7 +7,7 @@ from __future__ import annotations
 
 import json
 import os
-from collections.abc import Iterator
+from collections.abc import Iterable, Iterator
 from contextlib import contextmanager
 from os import PathLike
 from pathlib import Path
@@ -115,6 +115,42 @@ def write_table(
     raise InputError(
         path, f"unsupported output extension {suffix!r}", expected=".gpkg, .parquet or .csv"
     )
+
+
+def write_table_pieces(
+    pieces: Iterable[pd.DataFrame], path: str | PathLike[str], crs: CRS | None, *, layer: str
+) -> Path:
+    """:func:`write_table` for a table given piece by piece (same columns in every piece):
+    Parquet and CSV are written one piece at a time (one row group per piece), so the whole
+    table is never in memory; a GeoPackage gets the pieces joined."""
+    import pyarrow.parquet as pq
+
+    from reefcensus.report.schemas import arrow_table
+
+    suffix = Path(path).suffix.lower()
+    if suffix not in (".parquet", ".csv"):
+        parts = list(pieces)
+        return write_table(
+            pd.concat(parts, ignore_index=True) if len(parts) > 1 else parts[0],
+            path,
+            crs,
+            layer=layer,
+        )
+    with atomic_path(path) as tmp:
+        writer = None
+        for i, piece in enumerate(pieces):
+            if suffix == ".csv":
+                pd.DataFrame(piece).to_csv(
+                    tmp, index=False, mode="w" if i == 0 else "a", header=i == 0
+                )
+                continue
+            table = arrow_table(piece)
+            if writer is None:
+                writer = pq.ParquetWriter(tmp, table.schema)
+            writer.write_table(table.cast(writer.schema))
+        if writer is not None:
+            writer.close()
+    return Path(path)
 
 
 def write_rejected(df: pd.DataFrame, path: str | PathLike[str]) -> Path:
