@@ -124,7 +124,7 @@ elif what == "pandas":
 elif what == "pyarrow":
     out["rows"] = pyarrow.csv.read_csv(path).num_rows
 elif what == "inspect":
-    from reefcensus.survey.inspect import inspect_file
+    from reefcensus.formats.inspect import inspect_file
     out["rows"] = inspect_file(path, show_progress=False)["rows"]
 elif what == "info":
     from reefcensus.survey import load_survey

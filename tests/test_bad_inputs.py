@@ -11,10 +11,12 @@ from rasterio.transform import from_origin
 
 from reefcensus.crs import parse_crs
 from reefcensus.errors import InputError
+from reefcensus.formats import read_annotations, read_calibration
 from reefcensus.formats.geotiff import open_raster
+from reefcensus.formats.inspect import inspect_file
+from reefcensus.formats.mesh import read_mesh
 from reefcensus.formats.navigation import read_navigation
-from reefcensus.survey import load_survey, read_annotations, read_calibration, read_mesh
-from reefcensus.survey.inspect import inspect_file
+from reefcensus.survey import load_survey
 from reefcensus.survey.navigation import navigation_to_world
 
 ACFR_ROW = "0 100.0 0 0 10 0 0 0 L0.tif R0.tif 2.0 1.5 0\n"

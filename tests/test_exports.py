@@ -16,10 +16,11 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
 
+from reefcensus.formats import read_annotations
 from reefcensus.formats.coco import read_coco_images, write_coco
 from reefcensus.pipeline.run import PipelineConfig, run_pipeline
 from reefcensus.report.writers import write_parquet
-from reefcensus.survey import load_survey, read_annotations
+from reefcensus.survey import load_survey
 
 # format-valid WoRMS LSIDs for the tests only (not the real AphiaIDs of these species)
 TAXA = {

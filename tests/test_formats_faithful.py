@@ -19,10 +19,11 @@ from reefcensus.cli import app, main
 from reefcensus.cli.common import json_safe
 from reefcensus.crs import parse_crs
 from reefcensus.errors import InputError
+from reefcensus.formats import read_annotations, read_calibration, read_navigation
 from reefcensus.formats.geotiff import raster_summary
+from reefcensus.formats.inspect import detect_format, inspect_file
+from reefcensus.formats.mesh import read_mesh
 from reefcensus.frames import rotation_enu_from_ecef
-from reefcensus.survey import read_annotations, read_calibration, read_mesh, read_navigation
-from reefcensus.survey.inspect import detect_format, inspect_file
 from reefcensus.survey.navigation import navigation_to_world
 from reefcensus.survey.survey import IMAGE_COLUMNS, Survey
 from reefcensus.types import Camera

@@ -31,11 +31,12 @@ from hypothesis import strategies as st
 
 from reefcensus.crs import parse_crs
 from reefcensus.errors import ReefcensusError
+from reefcensus.formats import read_annotations, read_calibration, read_navigation
 from reefcensus.formats.geotiff import raster_summary
+from reefcensus.formats.inspect import inspect_file
+from reefcensus.formats.mesh import read_mesh
 from reefcensus.formats.tables import ReadResult
 from reefcensus.formats.validate import PIXEL_TOLERANCE_PX
-from reefcensus.survey import read_annotations, read_calibration, read_mesh, read_navigation
-from reefcensus.survey.inspect import inspect_file
 
 DATA = Path(__file__).parent / "data"
 REAL, REPRO = DATA / "real", DATA / "reproduced"

@@ -13,8 +13,9 @@ import numpy as np
 import pytest
 
 from reefcensus.errors import InputError
-from reefcensus.survey import read_annotations, read_calibration, read_mesh
-from reefcensus.survey.inspect import inspect_file
+from reefcensus.formats import read_annotations, read_calibration
+from reefcensus.formats.inspect import inspect_file
+from reefcensus.formats.mesh import read_mesh
 
 REAL = Path(__file__).parent / "data" / "real"
 

@@ -9,9 +9,10 @@ import pandas as pd
 import pytest
 import rasterio
 
+from reefcensus.formats import read_annotations
 from reefcensus.localise import compare_conventions, localise
 from reefcensus.simulate.world import PRESETS, make_terrain, place_fauna, rugosity, simulate_world
-from reefcensus.survey import load_survey, read_annotations
+from reefcensus.survey import load_survey
 
 
 def digest(folder: Path) -> dict[str, str]:

@@ -99,7 +99,7 @@ def inspect(
     as_json: JsonFlag = False,
 ) -> None:
     """Recognise one file (navigation, calibration, mesh, raster, annotations) and summarise it."""
-    from reefcensus.survey.inspect import inspect_file
+    from reefcensus.formats.inspect import inspect_file
 
     mapping = None
     if columns:

@@ -57,7 +57,7 @@ def add_north_arrow(ax, *, xy: tuple[float, float] = NORTH_ARROW_XY) -> None:
 def decorate_map(ax, *, title: str | None = None) -> None:
     """What makes a plot of the world frame a map: axes in metres (Easting, Northing) with
     plain ticks, equal scale, a scale bar (matplotlib-scalebar; the survey CRS is always in
-    metres, :func:`reefcensus.survey.crs.parse_crs` checks it) and a north arrow."""
+    metres, :func:`reefcensus.crs.parse_crs` checks it) and a north arrow."""
     from matplotlib_scalebar.scalebar import ScaleBar
 
     ax.set_xlabel("Easting (m)")
