@@ -380,7 +380,7 @@ class AnnotationStore:
 
     def table(self) -> pd.DataFrame:
         """The annotations as a detections table (points get the one-click box size)."""
-        from reefcensus.survey.annotations import detections_frame
+        from reefcensus.formats.detections import detections_frame
 
         rows = []
         for a in (self.items[k] for k in sorted(self.items)):
@@ -418,7 +418,7 @@ class AnnotationStore:
     def export_bytes(self, fmt: str) -> bytes:
         """The export as bytes, written nowhere: ``coco`` (boxes; points as fixed-size
         boxes) or ``points`` (the point CSV)."""
-        from reefcensus.report.writers import coco_document
+        from reefcensus.formats.coco import coco_document
 
         if fmt not in ("coco", "points"):
             raise AnnotationError(f"unknown export format {fmt!r} (coco or points)", status=400)
