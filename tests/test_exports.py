@@ -7,6 +7,7 @@ from __future__ import annotations
 import contextlib
 import io
 import json
+import re
 import zipfile
 from pathlib import Path
 
@@ -300,5 +301,9 @@ def test_the_readme_lists_every_file_a_run_writes(run):
     readme = (Path(__file__).resolve().parents[1] / "README.md").read_text(encoding="utf-8")
     table = readme.split("What a run writes", 1)[1].split("\n\n", 2)[1]  # the table itself
     written = sorted(p.name for p in run.iterdir() if not p.name.startswith("."))
-    missing = [name for name in written if f"`{name}`" not in table]
+    listed = re.findall(r"`([^`]+)`", table)
+    patterns = [  # `fig_density_<label>.png`: one file per label
+        re.compile(re.escape(n).replace(re.escape("<label>"), r"[\w.-]+") + "$") for n in listed
+    ]
+    missing = [name for name in written if not any(pt.match(name) for pt in patterns)]
     assert not missing and "fig_overview.png" in written and "coco.json" in written

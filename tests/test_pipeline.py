@@ -506,10 +506,20 @@ def test_report_corrects_a_mosaic_count_by_the_measured_rates():
 def test_fallbacks_and_skips_are_said_and_recorded(world, tmp_path, capsys):
     """A survey without a mesh is localised on a flat seafloor: one line on stderr and a
     note in run.json (the report lists them), as for every stage skipped."""
+    import tomllib
+
+    import tomli_w
+
     folder = Path(world["outputs"]["survey"]).parent
-    text = (folder / "survey.toml").read_text()
-    no_mesh = folder / "survey-no-mesh.toml"  # beside the original: its paths still resolve
-    no_mesh.write_text("\n".join(ln for ln in text.splitlines() if not ln.startswith("mesh ")))
+    doc = tomllib.loads((folder / "survey.toml").read_text())
+    del doc["survey"]["mesh"]
+    for section, key in (("survey", "mosaic"), ("survey", "dem"), ("navigation", "path")):
+        doc[section][key] = str(folder / doc[section][key])  # the shared world stays as it is
+    doc["images"]["directory"] = str(folder / doc["images"]["directory"])
+    for cam in doc["cameras"]:
+        cam["calibration"] = str(folder / cam["calibration"])
+    no_mesh = tmp_path / "survey-no-mesh.toml"
+    no_mesh.write_text(tomli_w.dumps(doc))
     cfg = PipelineConfig.model_validate(
         {
             "detections": {"path": str(folder / "truth" / "boxes_coco.json")},
