@@ -169,8 +169,8 @@ def hand_table(runs: list[dict]) -> pd.DataFrame:
 # --------------------------------------------------------------------------- adding, listing
 def test_three_surveys_of_two_sites_in_two_years_go_in(runs, filled):
     from pyproj import CRS
-    from reefcensus.survey.crs import world_to_lonlat
 
+    from reefcensus.crs import world_to_lonlat
     from reefcensus.survey import load_survey
 
     url, added = filled

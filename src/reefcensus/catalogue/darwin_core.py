@@ -23,7 +23,7 @@ from pyproj import CRS
 
 from reefcensus.catalogue.backends import CatalogueError
 from reefcensus.catalogue.store import Catalogue
-from reefcensus.survey.crs import WGS84, transformer
+from reefcensus.crs import WGS84, transformer
 
 DEFAULT_PROTOCOL = (
     "image survey (AUV or diver rig); targets detected automatically by a CNN in the "

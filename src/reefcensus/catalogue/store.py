@@ -31,8 +31,8 @@ from shapely.geometry.base import BaseGeometry
 from reefcensus.catalogue.backends import Backend, CatalogueError, open_backend
 from reefcensus.catalogue.runs import RunTables, read_run
 from reefcensus.catalogue.schema import SCHEMA_VERSION, SURVEY_TABLES, TABLES
+from reefcensus.crs import transformer
 from reefcensus.progress import say
-from reefcensus.survey.crs import transformer
 
 #: the catalogue CRS unless another is chosen when it is created
 DEFAULT_CRS = "EPSG:4326"
