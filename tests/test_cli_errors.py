@@ -34,6 +34,12 @@ TEMPLATES: dict[str, list[str]] = {
     "export": ["{rundir}", "--format", "coco", "-o", "{out}/x.json"],
     "demo": ["{outdir}"],
     "annotate": ["{mosaic}", "-o", "{out}/a.json"],
+    "catalogue add": ["{rundir}", "--site", "a", "-c", "{out}/c.gpkg"],
+    "catalogue list": ["-c", "{cat}"],
+    "catalogue remove": ["1", "-c", "{cat}"],
+    "catalogue query": ["densities", "-c", "{cat}"],
+    "catalogue export": ["-c", "{cat}", "-o", "{out}/d.zip"],
+    "report": ["-c", "{cat}", "-o", "{out}/rep"],
     "experiment finetune": ["{ckpt}", "a={mosaic}"],
     "simulate shift": ["{mosaic}", "-o", "{out}/s.tif"],
     "detect train": ["--mosaic", "{mosaic}", "--mosaic-annotations", "{det}", "-o", "{out}/m.pt"],
@@ -144,6 +150,7 @@ def files(tmp_path_factory, demo_survey):
         "mosaic": d / "mosaic.tif",
         "mask": d / "mask.tif",
         "quadrats": d / "quadrats.gpkg",
+        "cat": d / "quadrats.gpkg",  # a GeoPackage, but no catalogue
         "ckpt": d / "model.pt",
         "rundir": d / "run",
         "outdir": d / "demo-out",
@@ -214,6 +221,8 @@ def test_bad_input_is_one_error_line(name, case, files, tmp_path):
         assert any(n in result.stderr for n in named), f"no input named in {result.stderr!r}"
     if name == "run":
         assert not (tmp_path / "run").exists()  # nothing left behind
+    if name == "catalogue add":
+        assert not (tmp_path / "c.gpkg").exists()  # no catalogue made for a failed add
 
 
 def test_debug_shows_the_traceback(tmp_path):

@@ -20,7 +20,7 @@ def test_pseudo_absences_keep_their_distance():
     assert len(a) == 40 and (d >= 1.0).all() and (d <= 3.0).all()
     inside = pseudo_absences(p, inside=lambda x, y: x > 10, rng=rng)
     assert (inside[:, 0] > 10).all()
-    with pytest.raises(ValueError, match="relax"):
+    with pytest.raises(ValueError, match="pseudo-absences fit"):
         pseudo_absences(p, inside=lambda x, y: x > 1e6, rng=rng, max_tries=3)
 
 

@@ -172,6 +172,16 @@ def _verification(det: pd.DataFrame) -> pd.Series:
     return out
 
 
+def run_record_path(run_dir: str | PathLike[str]) -> Path:
+    """``run.json`` of a finished run folder, or an error naming what is missing."""
+    record_path = Path(run_dir) / "run.json"
+    if not record_path.is_file():
+        raise InputError(
+            record_path, "file not found", expected="the folder of a finished `reefcensus run`"
+        )
+    return record_path
+
+
 def read_run(
     run_dir: str | PathLike[str],
     *,
@@ -184,11 +194,7 @@ def read_run(
     ``site`` and ``year`` override ``[survey] site`` and ``date`` of the survey's TOML; the
     date is the TOML's or the first image's (UTC), the year the given one or the date's."""
     run = Path(run_dir)
-    record_path = run / "run.json"
-    if not record_path.exists():
-        raise InputError(
-            record_path, "file not found", expected="the folder of a finished `reefcensus run`"
-        )
+    record_path = run_record_path(run)
     try:
         record = json.loads(record_path.read_text(encoding="utf-8"))
     except json.JSONDecodeError as exc:

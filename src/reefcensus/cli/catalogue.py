@@ -54,7 +54,7 @@ def _survey_rows(df) -> list[dict[str, Any]]:
 def add(
     run_dir: Annotated[Path, typer.Argument(help="a finished run's folder (reefcensus run)")],
     site: Annotated[
-        str | None, typer.Option(help="monitoring site (default: [survey] site of survey.toml)")
+        str | None, typer.Option(help="monitoring site (default: site in survey.toml's \\[survey])")
     ] = None,
     year: Annotated[
         int | None, typer.Option(help="survey year (default: from the survey's date)")
@@ -70,6 +70,9 @@ def add(
     as_json: JsonFlag = False,
 ) -> None:
     """Add a run as one survey, in one transaction (a run already there changes nothing)."""
+    from reefcensus.catalogue.runs import run_record_path
+
+    run_record_path(run_dir)  # not a run: no catalogue is created for it
     with _open(catalogue, crs, create=True) as cat:
         result = cat.add(run_dir, site=site, year=year, manual=manual)
     rows = ", ".join(f"{n} {k}" for k, n in result["rows"].items())
@@ -197,7 +200,7 @@ def export(
     fmt: Annotated[str, typer.Option("--format", "-f", help="dwc (Darwin Core Archive)")] = "dwc",
     config: Annotated[
         Path | None,
-        typer.Option(help="pipeline.toml whose [export] taxa add to those the runs recorded"),
+        typer.Option(help="pipeline.toml whose \\[export] taxa add to those the runs recorded"),
     ] = None,
     catalogue: CatalogueOpt = "catalogue.gpkg",
     as_json: JsonFlag = False,
