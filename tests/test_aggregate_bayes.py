@@ -305,3 +305,120 @@ def test_bayes_learns_a_density_twice_the_nominal_one():
     assert learnt.meta["abundance_low_95"] <= truth <= learnt.meta["abundance_high_95"]
     # taking the wrong density as known pulls the count down
     assert abs(learnt.meta["abundance_mean"] - truth) < abs(known.meta["abundance_mean"] - truth)
+
+
+def _tiled_lobster(n_tiles=3):
+    """A small realistic survey: lobster-preset surveys (false alarms, missed detections)
+    side by side and one after another in time, as the benchmark tiles them."""
+    dets, foots = [], []
+    for k in range(n_tiles):
+        sim = simulate_point_process("lobster", seed=k)
+        dt = k * 3000.0
+        dets.append(
+            sim.detections.assign(
+                x=sim.detections["x"] + 40.0 * k, timestamp=sim.detections["timestamp"] + dt
+            )
+        )
+        f = sim.footprints
+        foots.append(
+            f.assign(
+                xmin=f["xmin"] + 40.0 * k, xmax=f["xmax"] + 40.0 * k, timestamp=f["timestamp"] + dt
+            )
+        )
+    det = pd.concat(dets, ignore_index=True)
+    det["detection_id"] = np.arange(len(det))
+    return det, pd.concat(foots, ignore_index=True)
+
+
+def _miss_inputs(det, foot, model):
+    from reefcensus.aggregate.bayes import _footprint_arrays
+    from reefcensus.aggregate.links import gated_links
+
+    det = det.sort_values("timestamp", kind="stable").reset_index(drop=True)
+    img_t, boxes = _footprint_arrays(foot)
+    links = gated_links(det, model)
+    xyz = [det[c].to_numpy(float) for c in ("timestamp", "x", "y")]
+    return det, links, (*xyz, img_t, boxes, links.src.astype(np.int64), links.dst.astype(np.int64))
+
+
+def test_miss_terms_per_grid_point_and_with_skipped_blocks_are_the_same_numbers():
+    """The MAP alone computes the miss terms at one P_D, and the scan skips blocks of
+    images out of reach: both give the very numbers of the whole-grid, image-by-image scan."""
+    from reefcensus.aggregate.bayes import default_model
+
+    model = default_model()
+    _, _, inputs = _miss_inputs(*_tiled_lobster(), model)
+    common = (model.sigma2_m2_per_s, model.localisation_sd_m, 600.0)
+    full = sampler.miss_terms(*inputs, *common, P_DETECT_GRID, 32, 3, 0.01, 0)
+    assert (full[2] != 0).any() and (full[0] != 0).any()
+    for g in (0, 24, 39):
+        one = sampler.miss_terms(*inputs, *common, P_DETECT_GRID[[g]], 32, 3, 0.01)
+        for whole, column in zip(full, one, strict=True):
+            np.testing.assert_array_equal(whole[:, [g]], column)
+
+
+def test_map_alone_is_the_per_component_assignment_to_the_bit():
+    """``posterior=False`` against the implementation it replaced: the miss terms on the
+    whole grid, scanned image by image, and one sparse assignment (scipy's LAPJVsp) per
+    connected component: the same association and score, to the bit."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    from reefcensus.aggregate.bayes import default_model, label_posterior, map_component
+
+    model = default_model()
+    det, foot = _tiled_lobster()
+    sub, links, inputs = _miss_inputs(det, foot, model)
+    p_detect, lam = 0.78, 0.021
+    gi = int(np.argmin(np.abs(P_DETECT_GRID - p_detect)))
+    before, after, between = sampler.miss_terms(
+        *inputs,
+        model.sigma2_m2_per_s,
+        model.localisation_sd_m,
+        600.0,
+        P_DETECT_GRID,
+        32,
+        5,
+        0.01,
+        0,
+    )
+    lpd, llam = np.log(P_DETECT_GRID[gi]), np.log(lam)
+    birth = np.log(model.density_per_m2 * model.footprint_area_m2) + np.log(1.0) + lpd - llam
+    birth = birth + before[:, gi]
+    end = after[:, gi].astype(float)
+    link = links.ds + lpd - llam + between[:, gi]
+    n, src, dst = len(sub), links.src, links.dst
+    succ = np.full(n, -1)
+    alarm = (birth + end) <= 0
+    comp = connected_components(coo_matrix((np.ones(len(src)), (src, dst)), shape=(n, n)))[1]
+    for c in np.unique(comp):
+        members = np.flatnonzero(comp == c)
+        if len(members) < 2:
+            continue
+        local = np.full(n, -1)
+        local[members] = np.arange(len(members))
+        sel = comp[src] == c
+        s_c, a_c, _ = map_component(
+            len(members), local[src[sel]], local[dst[sel]], link[sel], birth[members], end[members]
+        )
+        succ[members] = np.where(s_c >= 0, members[np.maximum(s_c, 0)], -1)
+        alarm[members] = a_c
+    assert (succ >= 0).sum() > 100 and alarm.sum() > 5  # a problem with tracks and alarms
+    post = label_posterior(
+        sub,
+        foot,
+        model=model,
+        priors=Priors(p_detect=p_detect, false_alarms_per_image=lam),
+        n_paths=32,
+        seed=5,
+        sample=False,
+    )
+    np.testing.assert_array_equal(post.successor, succ)
+    np.testing.assert_array_equal(post.false_alarm, alarm)
+    real = ~alarm
+    has_pred = np.zeros(n, dtype=bool)
+    has_pred[succ[succ >= 0]] = True
+    score = (
+        link[succ[src] == dst].sum() + birth[real & ~has_pred].sum() + end[real & (succ < 0)].sum()
+    )
+    assert post.map_score == score

@@ -124,13 +124,6 @@ class LabelPosterior:
         }
 
 
-def _no_chain(*args):
-    """Stands in for :func:`sampler.gibbs` when no chain is run."""
-    n = len(args[18])  # succ
-    e = np.zeros(0, dtype=np.int64)
-    return e, e, np.zeros(0), np.zeros(n, dtype=np.int64), np.zeros(0)
-
-
 def sampler_settings(
     n: int, sweeps: int | None, burn_in: int | None, n_paths: int | None
 ) -> tuple[int, int, int]:
@@ -169,43 +162,100 @@ def association_score(
 def map_sparse(
     n: int, src: np.ndarray, dst: np.ndarray, link: np.ndarray, birth: np.ndarray, end: np.ndarray
 ) -> tuple[np.ndarray, np.ndarray, float]:
-    """Exact MAP association with false alarms: :func:`map_component` on each connected
-    component of the links (independent problems), lone detections in one vectorised step
-    (real when ``birth + end > 0``, else a false alarm)."""
+    """Exact MAP association with false alarms: the assignment of :func:`map_component` on
+    every connected component of the links (independent problems), solved as one
+    block-diagonal assignment (each component's block exactly as :func:`map_component`
+    builds it, its own cost shift included, so the answer is the per-component one), and lone
+    detections in one vectorised step (real when ``birth + end > 0``, else a false alarm)."""
     from scipy.sparse import coo_matrix
     from scipy.sparse.csgraph import connected_components
 
     succ = np.full(n, -1, dtype=np.int64)
     alarm = (birth + end) <= 0
-    if n == 0:
-        return succ, alarm, 0.0
+    if n == 0 or len(src) == 0:
+        return succ, alarm, association_score(src, dst, link, birth, end, succ, alarm)
     graph = coo_matrix((np.ones(len(src)), (src, dst)), shape=(n, n))
-    comp = connected_components(graph, directed=False)[1]
-    size = np.bincount(comp)
-    order = np.argsort(comp, kind="stable")
-    bounds = np.flatnonzero(np.diff(comp[order])) + 1
-    link_order = np.argsort(comp[src], kind="stable")
-    link_comp = comp[src][link_order]
-    local = np.empty(n, dtype=np.int64)
-    for members in np.split(order, bounds):
-        if size[comp[members[0]]] == 1:
-            continue
-        g = comp[members[0]]
-        # the same dtype as the array: [g, g + 1] as Python ints would copy it each call
-        a, b = np.searchsorted(link_comp, np.array([g, g + 1], dtype=link_comp.dtype))
-        sel = link_order[a:b]
-        local[members] = np.arange(len(members))
-        s_g, a_g, _ = map_component(
-            len(members),
-            local[src[sel]],
-            local[dst[sel]],
-            link[sel],
-            birth[members],
+    n_comp, comp = connected_components(graph, directed=False)
+    size = np.bincount(comp, minlength=n_comp)
+    # the detections of components of two or more, block by block (stable: time order)
+    members = np.argsort(comp, kind="stable")
+    members = members[size[comp[members]] > 1]
+    c_of = comp[members]
+    m = size[c_of]  # each member's block size
+    start = np.flatnonzero(np.r_[True, c_of[1:] != c_of[:-1]])  # each block's first member
+    first = np.repeat(start, np.diff(np.r_[start, len(members)]))
+    local = np.arange(len(members)) - first  # index inside the block
+    offset = 2 * first  # the block's first row (and column) of the assignment
+    row_of = np.full(n, -1, dtype=np.int64)  # detection -> its row as a predecessor
+    row_of[members] = offset + local
+    m_of = np.zeros(n, dtype=np.int64)
+    m_of[members] = m
+    # map_component's shift, per component: max(w) + 1 over the block's weights (0 included)
+    top = np.zeros(n_comp)
+    np.maximum.at(top, comp[src], link)
+    np.maximum.at(top, c_of, end[members])
+    np.maximum.at(top, c_of, birth[members])
+    shift = top + 1.0
+    pr, ps = row_of[members], row_of[members] + m  # a member's row, and its source's row
+    lr, ld = row_of[src], row_of[dst]
+    lm = m_of[src]
+    rows = np.concatenate([lr, pr, ps, pr, ld + lm, ps])
+    cols = np.concatenate([ld, pr + m, pr, pr, lr + lm, ps])
+    w = np.concatenate(
+        [
+            link,
             end[members],
-        )
-        succ[members] = np.where(s_g >= 0, members[np.maximum(s_g, 0)], -1)
-        alarm[members] = a_g
+            birth[members],
+            np.zeros(len(members)),
+            np.zeros(len(src)),
+            np.zeros(len(members)),
+        ]
+    )
+    sh = np.concatenate(
+        [shift[comp[src]], shift[c_of], shift[c_of], shift[c_of], shift[comp[src]], shift[c_of]]
+    )
+    size_all = 2 * len(members)
+    graph = csr_matrix((sh - w, (rows, cols)), shape=(size_all, size_all))
+    match = _assign_blocks(graph, 2 * start, 2 * size[c_of[start]])
+    cn = match[pr] - offset  # each member's column, local to its block
+    linked = (cn < m) & (cn != local)
+    succ[members[linked]] = members[first[linked] + cn[linked]]
+    alarm[members] = cn == local
     return succ, alarm, association_score(src, dst, link, birth, end, succ, alarm)
+
+
+#: blocks of the assignment up to this many rows are solved dense (in parallel); larger ones
+#: by scipy's sparse solver
+DENSE_BLOCK_MAX = 1024
+
+
+def _assign_blocks(graph: csr_matrix, block_start: np.ndarray, block_size: np.ndarray):
+    """Each row's column in the minimum-cost perfect assignment of a block-diagonal sparse
+    matrix (blocks ``block_start[b] .. + block_size[b]``): small blocks dense and in
+    parallel (:func:`reefcensus.aggregate.sampler.assign_blocks`), the others with
+    ``min_weight_full_bipartite_matching``."""
+    from reefcensus.aggregate import sampler
+
+    small = block_size <= DENSE_BLOCK_MAX
+    match, ok = sampler.assign_blocks(
+        graph.indptr.astype(np.int64),
+        graph.indices.astype(np.int64),
+        graph.data,
+        block_start[small].astype(np.int64),
+        block_size[small].astype(np.int64),
+    )
+    if not ok.all():  # cannot happen: every row has its false-alarm or dummy column
+        raise RuntimeError("an assignment block has no perfect matching")
+    if not small.all():
+        idx = np.concatenate(
+            [
+                np.arange(a, a + k)
+                for a, k in zip(block_start[~small], block_size[~small], strict=True)
+            ]
+        )
+        r, c = min_weight_full_bipartite_matching(graph[idx][:, idx])
+        match[idx[r]] = idx[c]
+    return match
 
 
 def map_component(
@@ -290,6 +340,9 @@ def _csr(n: int, src: np.ndarray, dst: np.ndarray):
 
 
 def _footprint_arrays(footprints: pd.DataFrame) -> tuple[np.ndarray, np.ndarray]:
+    """Image times (sorted) and boxes ``(m, 4)`` xmin, ymin, xmax, ymax; images without a
+    finite time or box, or with an empty box, left out.  Read column by column (no copy of
+    the table: a survey of 10^6 detections has some 10^7 images)."""
     need = ["timestamp", "xmin", "ymin", "xmax", "ymax"]
     missing = [c for c in need if c not in footprints]
     if missing:
@@ -298,15 +351,22 @@ def _footprint_arrays(footprints: pd.DataFrame) -> tuple[np.ndarray, np.ndarray]
             f"image footprints lack column(s) {missing}",
             expected="timestamp, xmin, ymin, xmax, ymax (one row per image, world frame)",
         )
-    f = footprints.sort_values("timestamp", kind="stable")
-    boxes = f[["xmin", "ymin", "xmax", "ymax"]].to_numpy(float)
-    t = f["timestamp"].to_numpy(float)
+    t = footprints["timestamp"].to_numpy(float)
+    order = None if bool(np.all(t[1:] >= t[:-1])) else np.argsort(t, kind="stable")
+    if order is not None:
+        t = t[order]
+    boxes = np.empty((len(t), 4))
+    for k, col in enumerate(need[1:]):
+        v = footprints[col].to_numpy(float)
+        boxes[:, k] = v if order is None else v[order]
     bad = (
         ~(np.isfinite(t) & np.isfinite(boxes).all(axis=1))
         | (boxes[:, 2] <= boxes[:, 0])
         | (boxes[:, 3] <= boxes[:, 1])
     )
-    return t[~bad], boxes[~bad]
+    if bad.any():
+        return t[~bad], boxes[~bad]
+    return t, boxes
 
 
 def label_posterior(
@@ -347,6 +407,17 @@ def label_posterior(
     links = gated_links(det, model)
     src, dst, ds = links.src.astype(np.int64), links.dst.astype(np.int64), links.ds
     grid = P_DETECT_GRID
+    a, b = priors.p_detect_beta
+    shape, rate = priors.false_alarms_gamma
+    fixed_gi = -1 if priors.p_detect is None else int(np.argmin(np.abs(grid - priors.p_detect)))
+    fixed_lam = -1.0 if priors.false_alarms_per_image is None else priors.false_alarms_per_image
+    if fixed_lam == 0.0:
+        fixed_lam = 1e-9
+    gi0 = fixed_gi if fixed_gi >= 0 else int(np.argmin(np.abs(grid - a / (a + b))))
+    lam0 = fixed_lam if fixed_lam > 0 else max(len(det) * 0.1 / max(len(img_t), 1), 1e-6)
+    # the miss terms on the whole P_D grid for the chain; at the one fixed P_D without it
+    # (each grid point's column is computed alone: the same numbers either way)
+    columns = np.arange(len(grid)) if sample else np.array([gi0])
     before, after, between = sampler.miss_terms(
         t,
         x,
@@ -358,36 +429,44 @@ def label_posterior(
         model.sigma2_m2_per_s,
         model.localisation_sd_m,
         horizon_s,
-        grid,
+        grid[columns],
         int(n_paths),
         int(seed),
         float(p_simulate),
     )
     rho = np.full(n, model.density_per_m2) if birth_density is None else np.asarray(birth_density)
     birth_base = np.log(rho * model.footprint_area_m2)
-    out_ptr, in_ptr, in_src, in_lid = _csr(n, src, dst)
-
-    a, b = priors.p_detect_beta
-    shape, rate = priors.false_alarms_gamma
-    fixed_gi = -1 if priors.p_detect is None else int(np.argmin(np.abs(grid - priors.p_detect)))
-    fixed_lam = -1.0 if priors.false_alarms_per_image is None else priors.false_alarms_per_image
-    if fixed_lam == 0.0:
-        fixed_lam = 1e-9
-    gi0 = fixed_gi if fixed_gi >= 0 else int(np.argmin(np.abs(grid - a / (a + b))))
-    lam0 = fixed_lam if fixed_lam > 0 else max(len(det) * 0.1 / max(len(img_t), 1), 1e-6)
-
     rho_ref = float(model.density_per_m2)
 
     def weights(p_detect: float, gi: int, lam: float, rho: float):
         """Birth, end and link log-weights (the sampler's B, E, L) at these parameters; the
         miss terms are those of grid point ``gi``."""
         lpd, llam = np.log(p_detect), np.log(lam)
+        col = int(np.flatnonzero(columns == gi)[0])
         return (
-            birth_base + np.log(rho / rho_ref) + lpd - llam + before[:, gi],
-            after[:, gi].astype(float),
-            ds + lpd - llam + between[:, gi],
+            birth_base + np.log(rho / rho_ref) + lpd - llam + before[:, col],
+            after[:, col].astype(float),
+            ds + lpd - llam + between[:, col],
         )
 
+    if not sample:  # the MAP association at the fixed parameters alone
+        birth, end, link = weights(grid[gi0], gi0, lam0, rho_ref)
+        map_succ, map_alarm, score = map_sparse(n, src, dst, link, birth, end)
+        map_count = count_tracks(map_succ, map_alarm)
+        return LabelPosterior(
+            label=label,
+            abundance_samples=np.array([map_count]),
+            p_detect_samples=grid[[gi0]],
+            false_alarm_samples=np.array([float(lam0)]),
+            density_samples=np.array([rho_ref]),
+            p_real=np.where(map_alarm, 0.0, 1.0),
+            successor=map_succ,
+            false_alarm=map_alarm,
+            map_score=score,
+            map_abundance=map_count,
+            sampled=False,
+        )
+    out_ptr, in_ptr, in_src, in_lid = _csr(n, src, dst)
     birth, end, link = weights(grid[gi0], gi0, lam0, rho_ref)
     succ, alarm, _ = map_sparse(n, src, dst, link, birth, end)
     pred = np.full(n, -1, dtype=np.int64)
@@ -399,7 +478,7 @@ def label_posterior(
         key = src * (n + 1) + dst
         succ_link[has] = np.searchsorted(key, np.flatnonzero(has) * (n + 1) + succ[has])
     aeff = np.zeros(0)
-    if priors.learn_density and sample and len(img_t):
+    if priors.learn_density and len(img_t):
         # A_eff(P_D) from the first 5,000 images, scaled to all (a survey of similar legs)
         w = min(len(img_t), 5000)
         span = max(float(img_t[w - 1] - img_t[0]), 1.0)
@@ -407,7 +486,7 @@ def label_posterior(
         aeff = sampler.effective_area(
             img_t[:w], boxes[:w], model.sigma2_m2_per_s, grid, 4096, int(seed), margin
         ) * (len(img_t) / w)
-    k_s, g_s, lam_s, real_count, rho_s = (sampler.gibbs if sample else _no_chain)(
+    k_s, g_s, lam_s, real_count, rho_s = sampler.gibbs(
         out_ptr,
         dst,
         in_ptr,
@@ -442,8 +521,6 @@ def label_posterior(
     )
     kept = max(sweeps - burn_in, 1)
     rho_mean = float(rho_s.mean()) if len(rho_s) else rho_ref
-    if not sample:
-        g_s, lam_s = np.array([gi0]), np.array([lam0])
     p_mean = float(grid[g_s].mean()) if len(g_s) else float(grid[gi0])
     lam_mean = float(lam_s.mean()) if len(lam_s) else lam0
     gi_mean = int(np.argmin(np.abs(grid - p_mean)))
@@ -453,9 +530,6 @@ def label_posterior(
     map_count = count_tracks(map_succ, map_alarm)
     # ... and the best one with the posterior median's number of individuals
     target = int(np.median(k_s)) if len(k_s) else map_count
-    if not sample:
-        k_s = np.array([map_count])
-        real_count = np.where(map_alarm, 0, kept)
     if target == map_count:
         succ_k, alarm_k, score_k = map_succ, map_alarm, score
     else:
@@ -474,7 +548,6 @@ def label_posterior(
         false_alarm=alarm_k,
         map_score=score_k,
         map_abundance=map_count,
-        sampled=sample,
     )
 
 

@@ -106,41 +106,103 @@ def _paths(
 ):
     """Histogram of how many of the ``ns`` selected images each simulated path is inside:
     a random walk from (x0, y0) at t0 (times in ``sel`` order), or a Brownian bridge to
-    (x1, y1) at t1; both ends blurred by the localisation error."""
+    (x1, y1) at t1; both ends blurred by the localisation error.
+
+    Each path draws one pair of normals for its start, one for its end (skipped, not drawn,
+    for a walk: the stream is counter-based) and one per image; the step sizes and the
+    images' boxes are the same for every path, so they are computed once."""
     hist[:] = 0.0
     max_c = hist.shape[0] - 1
+    sd = np.empty(ns)
+    pull = np.empty(ns)  # the bridge's pull towards its end
+    box = np.empty((ns, 4))
+    tp = t0
+    for q in range(ns):
+        i = sel[q]
+        h = abs(img_t[i] - tp)
+        if bridge:
+            rest = t1 - tp
+            sd[q] = sqrt(sigma2 * h * (t1 - img_t[i]) / rest)
+            pull[q] = h / rest
+        else:
+            sd[q] = sqrt(sigma2 * h)
+        tp = img_t[i]
+        for k in range(4):
+            box[q, k] = boxes[i, k]
+    gamma = np.uint64(0x9E3779B97F4A7C15)
     for _p in range(n_paths):
         n1, n2, state = _normals(state)
         cx = x0 + loc_sd * n1
         cy = y0 + loc_sd * n2
-        n1, n2, state = _normals(state)
-        ex = x1 + loc_sd * n1
-        ey = y1 + loc_sd * n2
-        tp = t0
+        ex = ey = 0.0
+        if bridge:
+            n1, n2, state = _normals(state)
+            ex = x1 + loc_sd * n1
+            ey = y1 + loc_sd * n2
+        else:  # the end's pair is not used: step the stream past it
+            state = state + gamma
+            state = state + gamma
         c = 0
         for q in range(ns):
-            i = sel[q]
-            h = abs(img_t[i] - tp)
             if bridge:
-                rest = t1 - tp
-                sd = sqrt(sigma2 * h * (t1 - img_t[i]) / rest)
-                cx += (h / rest) * (ex - cx)
-                cy += (h / rest) * (ey - cy)
-            else:
-                sd = sqrt(sigma2 * h)
+                cx += pull[q] * (ex - cx)
+                cy += pull[q] * (ey - cy)
             n1, n2, state = _normals(state)
-            cx += sd * n1
-            cy += sd * n2
-            tp = img_t[i]
-            b = boxes[i]
-            if b[0] <= cx <= b[2] and b[1] <= cy <= b[3]:
+            cx += sd[q] * n1
+            cy += sd[q] * n2
+            if box[q, 0] <= cx <= box[q, 2] and box[q, 1] <= cy <= box[q, 3]:
                 c += 1
         hist[min(c, max_c)] += 1.0
 
 
+#: images per block of the footprint scan (a block whose bounding box is beyond every image's
+#: 5-sd reach is skipped whole)
+SCAN_BLOCK = 32
+
+
+@nb.njit(cache=True, parallel=True)
+def _block_boxes(boxes, size):
+    """Bounding box (xmin, ymin, xmax, ymax) of each run of ``size`` consecutive images."""
+    m = boxes.shape[0]
+    nb_ = (m + size - 1) // size
+    out = np.empty((nb_, 4))
+    for k in nb.prange(nb_):
+        lo, hi = k * size, min((k + 1) * size, m)
+        x0, y0, x1, y1 = boxes[lo, 0], boxes[lo, 1], boxes[lo, 2], boxes[lo, 3]
+        for i in range(lo + 1, hi):
+            x0 = min(x0, boxes[i, 0])
+            y0 = min(y0, boxes[i, 1])
+            x1 = max(x1, boxes[i, 2])
+            y1 = max(y1, boxes[i, 3])
+        out[k, 0], out[k, 1], out[k, 2], out[k, 3] = x0, y0, x1, y1
+    return out
+
+
+@nb.njit(cache=True)
+def _rect_gap(ax0, ay0, ax1, ay1, box) -> float:
+    """Distance between the rectangle (ax0, ay0)-(ax1, ay1) and ``box``."""
+    dx = max(box[0] - ax1, 0.0, ax0 - box[2])
+    dy = max(box[1] - ay1, 0.0, ay0 - box[3])
+    return sqrt(dx * dx + dy * dy)
+
+
 @nb.njit(cache=True, parallel=True)
 def miss_terms(
-    t, x, y, img_t, boxes, src, dst, sigma2, loc_sd, horizon_s, grid, n_paths, seed, p_sim
+    t,
+    x,
+    y,
+    img_t,
+    boxes,
+    src,
+    dst,
+    sigma2,
+    loc_sd,
+    horizon_s,
+    grid,
+    n_paths,
+    seed,
+    p_sim,
+    scan_block=SCAN_BLOCK,
 ):
     """Missed-detection log terms on the ``P_D`` grid: ``(before (n, G), after (n, G),
     between (L, G))``, each ``ln P(no detection in those images)``.
@@ -155,8 +217,15 @@ def miss_terms(
     ``p``, or beyond the first 256 selected) enter as independent, to second order:
     ``-P_D Σp - P_D² Σp² / 2``.  Rows run in parallel, each with its own counter-based random
     stream (the same numbers on any number of threads).  ``img_t`` sorted; ``boxes`` (m, 4)
-    xmin, ymin, xmax, ymax."""
+    xmin, ymin, xmax, ymax.
+
+    The scan skips whole blocks of ``scan_block`` images (0: none) whose bounding box is
+    beyond 5 sd of the position at the block's longest lag (every image in it has ``p = 0``,
+    so the terms are exactly those of the image-by-image scan)."""
     n, G, m = t.shape[0], grid.shape[0], img_t.shape[0]
+    B = max(scan_block, 1)
+    skip = p_sim > 0.0 and scan_block > 0  # with p_sim <= 0 an image with p = 0 is simulated
+    blocks = _block_boxes(boxes, B) if skip else np.empty((0, 4))
     before = np.zeros((n, G), dtype=np.float32)
     after = np.zeros((n, G), dtype=np.float32)
     between = np.zeros((src.shape[0], G), dtype=np.float32)
@@ -181,6 +250,13 @@ def miss_terms(
                 dt = abs(img_t[i] - t[j])
                 if dt > horizon_s:
                     break
+                if skip and (i % B == 0 if step > 0 else (i + 1) % B == 0) and i // B < m // B:
+                    # a whole block ahead: its longest lag is at its far end
+                    far = i + step * (B - 1)
+                    s_far = sqrt(max(sigma2 * abs(img_t[far] - t[j]) + loc_var, 1e-12))
+                    if _box_distance(x[j], y[j], blocks[i // B]) > 5.0 * s_far:
+                        i += step * B
+                        continue
                 p = _p_inside(x[j], y[j], sigma2 * dt + loc_var, boxes[i])
                 if p >= p_sim and ns < cap:
                     sel[ns] = i
@@ -229,7 +305,17 @@ def miss_terms(
         s1 = 0.0
         s2 = 0.0
         i = _first_after(img_t, ta + eps)
+        # the bridge's mean stays on the segment a-b and its variance is at most
+        # sigma2 span / 4 + loc_var: a block beyond 5 sd of the whole segment is skipped
+        # (margins far above rounding)
+        sx0, sx1 = min(x[a], x[b2]) - 1e-6, max(x[a], x[b2]) + 1e-6
+        sy0, sy1 = min(y[a], y[b2]) - 1e-6, max(y[a], y[b2]) + 1e-6
+        reach = 5.0 * sqrt(sigma2 * span * 0.25 + loc_var) * (1.0 + 1e-6) + 1e-6
         while i < m and img_t[i] < tb - eps:
+            if skip and i % B == 0 and i // B < m // B:
+                if _rect_gap(sx0, sy0, sx1, sy1, blocks[i // B]) > reach:
+                    i += B
+                    continue
             f = (img_t[i] - ta) / span
             mx = x[a] + f * (x[b2] - x[a])
             my = y[a] + f * (y[b2] - y[a])
@@ -581,3 +667,94 @@ def gibbs(
             lam_out[s] = lam
             rho_out[s] = rho
     return k_out, g_out, lam_out, real_count, rho_out
+
+
+@nb.njit(cache=True)
+def _lsap_dense(cost, col4row):
+    """Minimum-cost perfect assignment of a square cost matrix (``inf``: forbidden), by
+    shortest augmenting paths (Crouse 2016, the algorithm of scipy's
+    ``linear_sum_assignment``); writes each row's column into ``col4row``."""
+    N = cost.shape[0]
+    u = np.zeros(N)
+    v = np.zeros(N)
+    spc = np.empty(N)
+    path = np.full(N, -1, dtype=np.int64)
+    row4col = np.full(N, -1, dtype=np.int64)
+    col4row[:] = -1
+    sr = np.zeros(N, dtype=np.bool_)
+    sc = np.zeros(N, dtype=np.bool_)
+    remaining = np.empty(N, dtype=np.int64)
+    for cur in range(N):
+        min_val = 0.0
+        i = cur
+        n_rem = N
+        for it in range(N):
+            remaining[it] = N - it - 1
+        sr[:] = False
+        sc[:] = False
+        spc[:] = np.inf
+        sink = -1
+        while sink == -1:
+            index = -1
+            lowest = np.inf
+            sr[i] = True
+            for it in range(n_rem):
+                j = remaining[it]
+                r = min_val + cost[i, j] - u[i] - v[j]
+                if r < spc[j]:
+                    path[j] = i
+                    spc[j] = r
+                if spc[j] < lowest or (spc[j] == lowest and row4col[j] == -1):
+                    lowest = spc[j]
+                    index = it
+            min_val = lowest
+            if min_val == np.inf or index < 0:
+                return False  # no perfect assignment
+            j = remaining[index]
+            if row4col[j] == -1:
+                sink = j
+            else:
+                i = row4col[j]
+            sc[j] = True
+            n_rem -= 1
+            remaining[index] = remaining[n_rem]
+        u[cur] += min_val
+        for r_ in range(N):
+            if sr[r_] and r_ != cur:
+                u[r_] += min_val - spc[col4row[r_]]
+        for c_ in range(N):
+            if sc[c_]:
+                v[c_] -= min_val - spc[c_]
+        j = sink
+        while True:
+            i = path[j]
+            row4col[j] = i
+            nxt = col4row[i]
+            col4row[i] = j
+            j = nxt
+            if i == cur:
+                break
+    return True
+
+
+@nb.njit(cache=True, parallel=True)
+def assign_blocks(indptr, indices, data, block_start, block_size):
+    """Exact assignment of each diagonal block of a sparse square matrix (CSR ``indptr,
+    indices, data``; block ``b`` is rows and columns ``block_start[b] ..
+    block_start[b] + block_size[b]``; no entry outside the blocks): each block as a dense
+    matrix (absent entries forbidden), the blocks in parallel.  Returns each row's column
+    and, per block, whether it has a perfect assignment."""
+    n_rows = indptr.shape[0] - 1
+    match = np.full(n_rows, -1, dtype=np.int64)
+    ok = np.ones(block_start.shape[0], dtype=np.bool_)
+    for b in nb.prange(block_start.shape[0]):
+        s0, N = block_start[b], block_size[b]
+        cost = np.full((N, N), np.inf)
+        for r in range(N):
+            for e in range(indptr[s0 + r], indptr[s0 + r + 1]):
+                cost[r, indices[e] - s0] = data[e]
+        col = np.empty(N, dtype=np.int64)
+        ok[b] = _lsap_dense(cost, col)
+        for r in range(N):
+            match[s0 + r] = s0 + col[r]
+    return match, ok
