@@ -416,7 +416,7 @@ def tiled_lobster_survey(
 
     base = [simulate_point_process("lobster", seed=seed + i) for i in range(distinct)]
     duration = max(float(b.footprints["timestamp"].max()) for b in base) + 1000.0
-    dets, foots, n, k = [], [], 0, 0
+    dets, n, k = [], 0, 0
     while n < n_detections:
         b = base[k % distinct]
         dx, dy, dt = (k % 100) * 40.0, (k // 100) * 40.0, k * duration
@@ -428,20 +428,23 @@ def tiled_lobster_survey(
                 b.detections["individual_id"] >= 0, b.detections["individual_id"] + k * 10**5, -1
             ),
         )
-        f = b.footprints[["timestamp", "xmin", "ymin", "xmax", "ymax"]].assign(
-            xmin=b.footprints["xmin"] + dx,
-            xmax=b.footprints["xmax"] + dx,
-            ymin=b.footprints["ymin"] + dy,
-            ymax=b.footprints["ymax"] + dy,
-            timestamp=b.footprints["timestamp"] + dt,
-        )
         dets.append(d)
-        foots.append(f)
         n += len(d)
         k += 1
     det = pd.concat(dets, ignore_index=True)
     det["detection_id"] = np.arange(len(det))
-    return det, pd.concat(foots, ignore_index=True), k
+    # the footprints (some 15 per detection) filled in place: one copy in memory, not two
+    cols = ["timestamp", "xmin", "ymin", "xmax", "ymax"]
+    sizes = [len(base[i % distinct].footprints) for i in range(k)]
+    out = np.empty((len(cols), sum(sizes)))
+    at = 0
+    for i in range(k):
+        f = base[i % distinct].footprints
+        dx, dy, dt = (i % 100) * 40.0, (i // 100) * 40.0, i * duration
+        for c, (col, shift) in enumerate(zip(cols, (dt, dx, dy, dx, dy), strict=True)):
+            out[c, at : at + sizes[i]] = f[col].to_numpy() + shift
+        at += sizes[i]
+    return det, pd.DataFrame(out.T, columns=cols, copy=False), k
 
 
 def _peak_rss_mb() -> float:

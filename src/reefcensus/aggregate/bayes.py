@@ -575,6 +575,7 @@ def aggregate_bayes(
     ``posterior=False`` (for very large surveys): P_D and false alarms are learnt by the chain
     on the first ``learn_max`` detections (in time) only, and the whole survey gets the MAP
     association at those values, without an interval."""
+    from reefcensus.aggregate import sampler
     from reefcensus.aggregate.aggregate import (
         HYPOTHESIS_COLUMNS,
         _by_label,
@@ -582,7 +583,6 @@ def aggregate_bayes(
         _hyp_rows,
         _usable,
     )
-    from reefcensus.aggregate.exact import chains
     from reefcensus.aggregate.posterior import convolve, summarise
 
     if footprints is None or len(footprints) == 0:
@@ -637,9 +637,13 @@ def aggregate_bayes(
             label=label,
             sample=posterior,
         )
-        tracks = [t for t in chains(post.successor) if not post.false_alarm[t[0]]]
-        members = [idx[np.array(t)] for t in tracks]
-        p_real_all += [float(post.p_real[np.array(t)].max()) for t in tracks]
+        # the tracks of the association (false alarms are lone detections: left out)
+        order, ptr = sampler.chain_order(post.successor)
+        real = ~post.false_alarm[order[ptr[:-1]]]
+        pieces = np.split(order, ptr[1:-1])
+        tracks = [p.tolist() for p, r in zip(pieces, real, strict=True) if r]
+        members = [idx[p] for p, r in zip(pieces, real, strict=True) if r]
+        p_real_all += np.maximum.reduceat(post.p_real[order], ptr[:-1])[real].tolist()
         fa = np.flatnonzero(post.false_alarm)
         if len(fa):
             alarms.append(

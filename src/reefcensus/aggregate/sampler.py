@@ -758,3 +758,31 @@ def assign_blocks(indptr, indices, data, block_start, block_size):
         for r in range(N):
             match[s0 + r] = s0 + col[r]
     return match, ok
+
+
+@nb.njit(cache=True)
+def chain_order(succ):
+    """Tracks of a successor array (``-1``: none), as :func:`reefcensus.aggregate.exact.chains`
+    gives them but flat: ``order`` (n,) the detections track by track (tracks by their first
+    detection, each in time order) and ``ptr`` (tracks + 1,) where each track starts."""
+    n = succ.shape[0]
+    has_pred = np.zeros(n, dtype=np.bool_)
+    for j in range(n):
+        if succ[j] >= 0:
+            has_pred[succ[j]] = True
+    order = np.empty(n, dtype=np.int64)
+    ptr = np.empty(n + 1, dtype=np.int64)
+    k = 0
+    n_tracks = 0
+    for j in range(n):
+        if has_pred[j]:
+            continue
+        ptr[n_tracks] = k
+        n_tracks += 1
+        i = j
+        while i >= 0:
+            order[k] = i
+            k += 1
+            i = succ[i]
+    ptr[n_tracks] = k
+    return order[:k], ptr[: n_tracks + 1]

@@ -490,3 +490,35 @@ class AnnotationStore:
 
 def _box_key(a: dict, box: tuple[float, float, float, float]) -> tuple:
     return (a["image_id"], a["label"], *(round(c, 3) for c in box))
+
+
+def verdict_counts(path: str | PathLike[str]) -> pd.DataFrame:
+    """Verification verdicts of an annotation file, per label: ``label, true, false, skip,
+    unverified``, counting the imported detections only (annotations with a
+    ``detection_id``; ones drawn by hand are not detections).  The file is read and checked
+    as :class:`AnnotationStore` reads it; a bad file is a ``ValueError`` naming it."""
+    path = Path(path)
+    if not path.exists():
+        raise ValueError(f"{path}: file not found (an annotation file of reefcensus annotate)")
+    try:
+        doc = json.loads(path.read_text(encoding="utf-8"))
+    except (json.JSONDecodeError, UnicodeDecodeError) as e:
+        raise ValueError(f"{path}: not valid JSON ({e})") from None
+    if not isinstance(doc, dict) or doc.get("format") != FORMAT:
+        raise ValueError(f"{path}: not a reefcensus annotation file (format {FORMAT})")
+    rows = []
+    for k, a in enumerate(doc.get("annotations", [])):
+        try:
+            item = parse(StoredAnnotation, a, "annotation")
+        except AnnotationError as e:
+            raise ValueError(f"{path}: annotation {k}: {e}") from None
+        if item.detection_id is not None:
+            rows.append((item.label, item.verdict or "unverified"))
+    cols = ["true", "false", "skip", "unverified"]
+    if not rows:
+        return pd.DataFrame(
+            {c: pd.Series(dtype=int if c != "label" else object) for c in ["label", *cols]}
+        )
+    table = pd.DataFrame(rows, columns=["label", "verdict"])
+    counts = pd.crosstab(table["label"], table["verdict"]).reindex(columns=cols, fill_value=0)
+    return counts.reset_index().rename_axis(columns=None)

@@ -136,3 +136,65 @@ def pixel_reprojection_errors(
         out.iloc[rows[have], out.columns.get_loc("v_proj")] = uv[:, 1]
     out["error_px"] = np.hypot(out["u"] - out["u_proj"], out["v"] - out["v_proj"])
     return out
+
+
+def detected_views(views: pd.DataFrame, detections: pd.DataFrame, *, max_px: float) -> pd.DataFrame:
+    """Which views of stationary targets the detector found: a view (``point_id, image_id,
+    u, v``) is detected when a detection in that image (``image_id, u, v``) lies within
+    ``max_px`` pixels, each detection matched to at most one view and each view to at most
+    one detection (nearest pairs first).  Returns ``point_id, views, detected`` per target."""
+    v = views[["point_id", "image_id", "u", "v"]].reset_index(drop=True)
+    v["view"] = np.arange(len(v))
+    d = detections[["image_id", "u", "v"]].reset_index(drop=True)
+    d["det"] = np.arange(len(d))
+    v["image_id"] = v["image_id"].astype(str)
+    d["image_id"] = d["image_id"].astype(str)
+    pairs = v.merge(d, on="image_id", suffixes=("", "_det"))
+    dist = np.hypot(pairs["u"] - pairs["u_det"], pairs["v"] - pairs["v_det"]).to_numpy()
+    close = dist <= max_px
+    pairs, dist = pairs[close], dist[close]
+    found = np.zeros(len(v), dtype=bool)
+    used = np.zeros(len(d), dtype=bool)
+    order = np.lexsort((pairs["det"].to_numpy(), pairs["view"].to_numpy(), dist))
+    for i, j in zip(pairs["view"].to_numpy()[order], pairs["det"].to_numpy()[order], strict=True):
+        if not found[i] and not used[j]:
+            found[i] = used[j] = True
+    out = (
+        pd.DataFrame({"point_id": v["point_id"].to_numpy(), "detected": found})
+        .groupby("point_id", sort=True)["detected"]
+        .agg(["size", "sum"])
+        .rename(columns={"size": "views", "sum": "detected"})
+        .reset_index()
+    )
+    out["detected"] = out["detected"].astype(int)
+    return out
+
+
+def stationary_view_counts(
+    points: ArrayLike,
+    detections: pd.DataFrame,
+    images: pd.DataFrame,
+    cameras,
+    *,
+    raycaster: RayCaster | None = None,
+    convention: str = "zyx-body",
+    max_px: float = 20.0,
+    edge_px: float | None = None,
+) -> pd.DataFrame:
+    """For each stationary target (``points`` (m, 3), world): the raw images that saw it
+    (:func:`views_of_points`, occlusion tested on the mesh when ``raycaster`` is given) and
+    how many of them detected it (:func:`detected_views`: a detection of the target's label
+    in that image within ``max_px``).  Views within ``edge_px`` (default ``max_px``) of the
+    image border are left out: a target cut by the border is not a fair trial.  Returns
+    ``point_id, views, detected`` (targets no image saw are left out)."""
+    views = views_of_points(points, images, cameras, raycaster=raycaster, convention=convention)
+    edge = max_px if edge_px is None else edge_px
+    if len(views):
+        w = np.array([cameras[c].width for c in views["camera_id"]], dtype=float)
+        h = np.array([cameras[c].height for c in views["camera_id"]], dtype=float)
+        u, v = views["u"].to_numpy(float), views["v"].to_numpy(float)
+        inner = (
+            (u >= edge - 0.5) & (v >= edge - 0.5) & (u <= w - 0.5 - edge) & (v <= h - 0.5 - edge)
+        )
+        views = views[inner]
+    return detected_views(views, detections, max_px=max_px)

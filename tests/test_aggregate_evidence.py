@@ -1,0 +1,217 @@
+"""Priors from the survey's own evidence: P_D from stationary targets seen in k images and
+detected in m, false alarms per image from verification verdicts, each against a simulated
+truth."""
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from reefcensus.aggregate.evidence import (
+    false_alarm_prior_from_verdicts,
+    intra_class_correlation,
+    p_detect_prior_from_views,
+)
+from reefcensus.localise.views import detected_views
+
+
+def _targets(rng, n_targets, p_detect, concentration=None):
+    """Views and detections of stationary targets: 3-15 views each; each target's own
+    detection probability is ``p_detect`` or, with ``concentration``, drawn from a Beta of
+    that mean (some targets half hidden, some in plain view)."""
+    k = rng.integers(3, 16, n_targets)
+    if concentration is None:
+        p = np.full(n_targets, p_detect)
+    else:
+        p = rng.beta(p_detect * concentration, (1 - p_detect) * concentration, n_targets)
+    return k, rng.binomial(k, p)
+
+
+def test_p_detect_prior_recovers_the_true_detection_probability():
+    rng = np.random.default_rng(0)
+    k, m = _targets(rng, 300, 0.72)
+    prior = p_detect_prior_from_views(k, m)
+    assert prior.mean == pytest.approx(0.72, abs=0.02)
+    lo, hi = prior.interval()
+    assert lo < 0.72 < hi and hi - lo < 0.06
+    assert prior.evidence["intra_class_correlation"] < 0.05  # independent views: ~0
+    assert prior.evidence["views"] == k.sum() and prior.evidence["detected"] == m.sum()
+
+
+def test_correlated_views_widen_the_prior_so_that_it_still_covers_the_truth():
+    """Targets differ (each its own P_D, Beta of concentration 4: ICC 1 / 5): pooling every
+    view as independent gives an interval that misses the mean P_D far more often than 5 %;
+    the design effect keeps the 95 % interval honest."""
+    from scipy import stats
+
+    rng = np.random.default_rng(1)
+    covered, pooled_covered, icc = 0, 0, []
+    reps = 300
+    for _ in range(reps):
+        k, m = _targets(rng, 60, 0.72, concentration=4.0)
+        prior = p_detect_prior_from_views(k, m)
+        lo, hi = prior.interval()
+        covered += lo < 0.72 < hi
+        plo, phi = stats.beta(1 + m.sum(), 1 + (k - m).sum()).ppf([0.025, 0.975])
+        pooled_covered += plo < 0.72 < phi
+        icc.append(prior.evidence["intra_class_correlation"])
+    assert covered / reps >= 0.9
+    assert pooled_covered / reps < 0.85
+    assert np.mean(icc) == pytest.approx(1 / 5, abs=0.03)
+
+
+def test_the_weight_discounts_evidence_from_another_class():
+    rng = np.random.default_rng(2)
+    k, m = _targets(rng, 100, 0.6)
+    full = p_detect_prior_from_views(k, m)
+    half = p_detect_prior_from_views(k, m, weight=0.5)
+    assert half.mean == pytest.approx(full.mean, abs=0.01)
+    assert sum(half.params) - 2 == pytest.approx((sum(full.params) - 2) / 2)
+
+
+def test_intra_class_correlation_of_identical_and_of_independent_clusters():
+    k = np.full(50, 10)
+    assert intra_class_correlation(k, np.where(np.arange(50) < 25, 10, 0)) == pytest.approx(1.0)
+    rng = np.random.default_rng(3)
+    assert intra_class_correlation(k, rng.binomial(k, 0.5)) < 0.05
+    assert intra_class_correlation(np.array([5]), np.array([3])) == 0.0
+
+
+def test_p_detect_prior_rejects_impossible_counts():
+    with pytest.raises(ValueError, match="detected <= views"):
+        p_detect_prior_from_views([3, 4], [4, 1])
+    with pytest.raises(ValueError, match="weight"):
+        p_detect_prior_from_views([3], [1], weight=0)
+
+
+def test_detected_views_count_each_view_and_detection_once():
+    """Views of 40 targets over 30 images (pixel positions from the reprojection); the
+    detector finds each view with P_D 0.7 within 4 px, adds clutter far from any target and
+    sometimes a second box on a found target: the counts give back P_D."""
+    rng = np.random.default_rng(4)
+    rows = []
+    for p in range(40):
+        for img in rng.choice(30, rng.integers(4, 12), replace=False):
+            rows.append((p, f"img{img:03d}", *rng.uniform(50, 950, 2)))
+    views = pd.DataFrame(rows, columns=["point_id", "image_id", "u", "v"])
+    seen = rng.random(len(views)) < 0.7
+    hits = views[seen]
+    dets = [hits.assign(u=hits["u"] + rng.normal(0, 2, len(hits)), v=hits["v"] + 1.0)]
+    twice = hits.sample(frac=0.2, random_state=0)
+    dets.append(twice.assign(u=twice["u"] + 3.0))  # a second box on the same target
+    clutter = pd.DataFrame(
+        {"image_id": [f"img{i:03d}" for i in rng.integers(0, 30, 50)], "u": 2000.0, "v": 2000.0}
+    )
+    det = pd.concat([*dets, clutter], ignore_index=True)[["image_id", "u", "v"]]
+    counts = detected_views(views, det, max_px=8.0)
+    assert len(counts) == 40 and counts["views"].sum() == len(views)
+    assert counts["detected"].sum() == seen.sum()  # duplicates and clutter never count
+    prior = p_detect_prior_from_views(counts["views"], counts["detected"])
+    assert prior.mean == pytest.approx(0.7, abs=0.06)
+
+
+def _verification(rng, n_images, true_per_image, false_per_image, n_verified):
+    """A survey's detections of one label (true and false alarms) and the verdicts on a
+    random sample of them."""
+    n_true = rng.poisson(true_per_image * n_images)
+    n_false = rng.poisson(false_per_image * n_images)
+    is_false = np.r_[np.zeros(n_true, bool), np.ones(n_false, bool)]
+    sample = rng.choice(len(is_false), min(n_verified, len(is_false)), replace=False)
+    verdict_false = is_false[sample]
+    return len(is_false), int((~verdict_false).sum()), int(verdict_false.sum())
+
+
+def test_false_alarm_prior_recovers_the_true_rate_when_every_detection_is_verified():
+    rng = np.random.default_rng(5)
+    n_images = 3000
+    d, t, f = _verification(rng, n_images, 1.0, 0.04, 10**9)
+    prior = false_alarm_prior_from_verdicts(t, f, detections=d, images=n_images)
+    assert prior.mean == pytest.approx(0.04, rel=0.15)
+    assert prior.evidence["precision_mean"] == pytest.approx(1 / 1.04, abs=0.01)
+
+
+def test_false_alarm_prior_from_a_sample_covers_the_true_rate():
+    """400 of some 3,100 detections verified, 300 surveys: the Gamma's 95 % interval holds
+    the true rate (0.04 per image) in about 95 % of them and its mean is close on average."""
+    rng = np.random.default_rng(6)
+    n_images, reps, covered, means = 3000, 300, 0, []
+    for _ in range(reps):
+        d, t, f = _verification(rng, n_images, 1.0, 0.04, 400)
+        prior = false_alarm_prior_from_verdicts(t, f, detections=d, images=n_images)
+        lo, hi = prior.interval()
+        covered += lo < 0.04 < hi
+        means.append(prior.mean)
+    assert covered / reps >= 0.9
+    assert np.mean(means) == pytest.approx(0.04, rel=0.1)
+
+
+def test_verdict_counts_read_from_the_annotation_file(tmp_path):
+    from reefcensus.annotate.store import AnnotationStore, verdict_counts
+
+    store = AnnotationStore(tmp_path / "a.json", {"img1": (100, 100)}, ["lobster", "urchin"])
+    verdicts = ["true", "true", "false", "skip", None]
+    for i, verdict in enumerate(verdicts):
+        a = store.add(
+            {"image_id": "img1", "label": "lobster", "u": 5.0 + i, "v": 5.0, "detection_id": i}
+        )
+        if verdict:
+            store.update(a["id"], {"verdict": verdict})
+    store.add({"image_id": "img1", "label": "urchin", "u": 50.0, "v": 50.0})  # drawn by hand
+    counts = verdict_counts(tmp_path / "a.json").set_index("label")
+    assert counts.loc["lobster"].to_dict() == {"true": 2, "false": 1, "skip": 1, "unverified": 1}
+    assert "urchin" not in counts.index
+    (tmp_path / "bad.json").write_text("{}")
+    with pytest.raises(ValueError, match=r"bad\.json"):
+        verdict_counts(tmp_path / "bad.json")
+
+
+def test_stationary_targets_reprojected_into_the_images_give_back_the_detectors_p_detect():
+    """A flat seafloor, 150 images 2 m above it and 25 urchins: each urchin is projected into
+    every image by hand, detected there with P_D 0.75 (2 px of noise); with clutter added,
+    the counts from the reprojection and the derived prior give P_D back."""
+    import trimesh
+
+    from reefcensus.localise import camera_poses, make_raycaster, project
+    from reefcensus.localise.views import stationary_view_counts
+    from reefcensus.survey.survey import IMAGE_COLUMNS
+    from reefcensus.types import Camera
+
+    rng = np.random.default_rng(7)
+    cam = Camera(
+        camera_id="c",
+        width=640,
+        height=480,
+        K=[[500.0, 0.0, 319.5], [0.0, 500.0, 239.5], [0.0, 0.0, 1.0]],
+        distortion=(0, 0, 0, 0, 0),
+    )
+    xy = rng.uniform(-3, 3, (150, 2))
+    heading = rng.uniform(0, 2 * np.pi, 150)
+    rows = [
+        (f"i{k:02d}", f"i{k:02d}.png", float(k), "c", x, y, 2.0, 0.0, 0.0, h, 2.0)
+        for k, ((x, y), h) in enumerate(zip(xy, heading, strict=True))
+    ]
+    ims = pd.DataFrame(rows, columns=IMAGE_COLUMNS)
+    urchins = np.column_stack([rng.uniform(-3, 3, (25, 2)), np.zeros(25)])
+    half = 50.0
+    floor = trimesh.Trimesh(
+        [[-half, -half, 0], [half, -half, 0], [half, half, 0], [-half, half, 0]],
+        [[0, 1, 2], [0, 2, 3]],
+        process=False,
+    )
+    R, centres = camera_poses(ims, {"c": cam})
+    dets, n_trials, n_found = [], 0, 0
+    for k in range(len(ims)):
+        uv, _, ok = project(cam, R[k], centres[k], urchins)
+        inner = ok & (uv[:, 0] > 19.5) & (uv[:, 0] < 619.5) & (uv[:, 1] > 19.5) & (uv[:, 1] < 459.5)
+        hit = inner & (rng.random(len(urchins)) < 0.75)
+        n_trials += inner.sum()
+        n_found += hit.sum()
+        noisy = uv[hit] + rng.normal(0, 2, (hit.sum(), 2))
+        dets.append(pd.DataFrame({"image_id": ims.image_id[k], "u": noisy[:, 0], "v": noisy[:, 1]}))
+        dets.append(pd.DataFrame({"image_id": [ims.image_id[k]], "u": [5.0], "v": [5.0]}))
+    counts = stationary_view_counts(
+        urchins, pd.concat(dets), ims, {"c": cam}, raycaster=make_raycaster(floor), max_px=20.0
+    )
+    assert counts["views"].sum() == n_trials and counts["detected"].sum() == n_found
+    prior = p_detect_prior_from_views(counts["views"], counts["detected"])
+    assert n_trials > 200
+    assert prior.mean == pytest.approx(0.75, abs=0.06)
