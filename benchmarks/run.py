@@ -453,23 +453,103 @@ def _peak_rss_mb() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024
 
 
+def _call_peak_rss(fn: Callable[[], object]) -> tuple[object, float, float, float]:
+    """``(result, wall s, CPU s, peak RSS MB of the process during the call)``: the peak
+    counter (VmHWM) is reset before the call (Linux ``clear_refs``), so the peak is this
+    call's, its inputs in memory included."""
+    try:
+        Path("/proc/self/clear_refs").write_text("5")
+    except OSError:
+        pass
+    t0, c0 = time.perf_counter(), time.process_time()
+    res = fn()
+    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+    peak = _peak_rss_mb()
+    for line in Path("/proc/self/status").read_text().splitlines():
+        if line.startswith("VmHWM"):
+            peak = int(line.split()[1]) / 1024
+    return res, wall, cpu, peak
+
+
+def _reference_map(det: pd.DataFrame, foot: pd.DataFrame, model, p_detect, lam, seed, n_paths):
+    """The MAP alone as the implementation before this benchmark's MAP rows were measured
+    did it: the miss terms on the whole 50-point P_D grid, images scanned one by one, and one
+    sparse assignment (scipy's LAPJVsp) per connected component."""
+    from scipy.sparse import coo_matrix
+    from scipy.sparse.csgraph import connected_components
+
+    from reefcensus.aggregate import sampler
+    from reefcensus.aggregate.bayes import P_DETECT_GRID, _footprint_arrays, map_component
+    from reefcensus.aggregate.links import gated_links
+
+    img_t, boxes = _footprint_arrays(foot)
+    links = gated_links(det, model)
+    src, dst = links.src.astype(np.int64), links.dst.astype(np.int64)
+    xyz = [det[c].to_numpy(float) for c in ("timestamp", "x", "y")]
+    before, after, between = sampler.miss_terms(
+        *xyz, img_t, boxes, src, dst, model.sigma2_m2_per_s, model.localisation_sd_m,
+        600.0, P_DETECT_GRID, n_paths, seed, 0.01, 0,
+    )  # fmt: skip
+    gi = int(np.argmin(np.abs(P_DETECT_GRID - p_detect)))
+    lpd, llam = np.log(P_DETECT_GRID[gi]), np.log(lam)
+    birth_base = np.log(np.full(len(det), model.density_per_m2) * model.footprint_area_m2)
+    birth = birth_base + np.log(1.0) + lpd - llam + before[:, gi]
+    end = after[:, gi].astype(float)
+    link = links.ds + lpd - llam + between[:, gi]
+    n = len(det)
+    succ = np.full(n, -1, dtype=np.int64)
+    alarm = (birth + end) <= 0
+    comp = connected_components(coo_matrix((np.ones(len(src)), (src, dst)), shape=(n, n)))[1]
+    order = np.argsort(comp, kind="stable")
+    bounds = np.flatnonzero(np.diff(comp[order])) + 1
+    link_order = np.argsort(comp[src], kind="stable")
+    link_comp = comp[src][link_order]
+    local = np.empty(n, dtype=np.int64)
+    for members in np.split(order, bounds):
+        if len(members) == 1:
+            continue
+        g = comp[members[0]]
+        lo, hi = np.searchsorted(link_comp, np.array([g, g + 1], dtype=link_comp.dtype))
+        sel = link_order[lo:hi]
+        local[members] = np.arange(len(members))
+        s_g, a_g, _ = map_component(
+            len(members), local[src[sel]], local[dst[sel]], link[sel], birth[members], end[members]
+        )
+        succ[members] = np.where(s_g >= 0, members[np.maximum(s_g, 0)], -1)
+        alarm[members] = a_g
+    return succ, alarm
+
+
 def bench_abundance() -> dict:
     """The bayes abundance posterior on tiled lobster surveys (false alarms, missed
     detections, dense groups) of 10^3..10^5 detections, against DBSCAN on the same
-    detections; the growth exponent of its time; peak memory of the process."""
+    detections, and the growth exponent of its time; the MAP alone (``posterior=False``) on
+    10^4..10^6, with the peak memory of each call; and the MAP at fixed parameters against
+    the previous implementation of it (:func:`_reference_map`) on 10^4 and 10^5 detections:
+    the same association, the ratio of their times."""
     from reefcensus.aggregate import aggregate
-    from reefcensus.aggregate.bayes import default_model
+    from reefcensus.aggregate.bayes import Priors, default_model, label_posterior, sampler_settings
 
+    fixed = Priors(p_detect=0.8, false_alarms_per_image=0.02)
     model = default_model(sigma2_m2_per_s=0.0094, footprint_area_m2=2.08, density_per_m2=0.03)
     warm, foot, _ = tiled_lobster_survey(500)
     aggregate(warm, "bayes", model=model, footprints=foot, sweeps=20, burn_in=5)  # compile
-    out: dict = {"name": "abundance", "baseline": "DBSCAN (eps 1 m) on the same detections"}
+    aggregate(warm, "bayes", model=model, footprints=foot, posterior=False)
+    _reference_map(warm.sort_values("timestamp"), foot, model, 0.8, 0.02, 0, 4)
+    out: dict = {
+        "name": "abundance",
+        "baseline": "DBSCAN (eps 1 m) on the same detections; for the MAP at fixed P_D and "
+        "false alarms: the previous implementation (whole-grid miss terms, one assignment "
+        "per component)",
+        "cpu_count": __import__("os").cpu_count(),
+        "load_average_at_start": list(__import__("os").getloadavg()),
+    }
     sizes, secs = [], []
     for n in (1_000, 10_000, 100_000):
         det, foot, tiles = tiled_lobster_survey(n)
-        t0 = time.perf_counter()
-        res = aggregate(det, "bayes", model=model, footprints=foot)
-        s = time.perf_counter() - t0
+        res, s, cpu, peak = _call_peak_rss(
+            lambda det=det, foot=foot: aggregate(det, "bayes", model=model, footprints=foot)
+        )
         base = best_of(
             lambda det=det: aggregate(det, "dbscan", eps_m=1.0, min_samples=2, keep_noise=False),
             1,
@@ -480,31 +560,63 @@ def bench_abundance() -> dict:
             "images": len(foot),
             "tiles": tiles,
             "seconds": s,
+            "cpu_seconds": cpu,
             "dbscan_seconds": base,
             "ratio_to_dbscan": s / base,
             "truth": truth,
-            "abundance_mean": res.meta["abundance_mean"],
-            "interval_95": [res.meta["abundance_low_95"], res.meta["abundance_high_95"]],
-            "peak_rss_mb_so_far": _peak_rss_mb(),
+            "abundance_mean": res.meta["abundance_mean"],  # type: ignore[attr-defined]
+            "interval_95": [res.meta["abundance_low_95"], res.meta["abundance_high_95"]],  # type: ignore[attr-defined]
+            "peak_rss_mb": peak,
         }
         sizes.append(len(det))
         secs.append(s)
     out["growth_exponent"] = float(np.polyfit(np.log(sizes), np.log(secs), 1)[0])
     out["target_100000_seconds"] = 60.0
-    for n in (100_000, 1_000_000):  # the MAP alone, parameters learnt on 20,000 detections
+    for n in (10_000, 100_000, 1_000_000):
         det, foot, tiles = tiled_lobster_survey(n)
-        t0 = time.perf_counter()
-        res = aggregate(det, "bayes", model=model, footprints=foot, posterior=False)
-        s = time.perf_counter() - t0
+        res, s, cpu, peak = _call_peak_rss(
+            lambda det=det, foot=foot: aggregate(
+                det, "bayes", model=model, footprints=foot, posterior=False
+            )
+        )
         truth = int(det.loc[det["individual_id"] >= 0, "individual_id"].nunique())
-        out[f"map_{n}"] = {
+        row = {
             "detections": len(det),
             "images": len(foot),
             "seconds": s,
+            "cpu_seconds": cpu,
             "truth": truth,
-            "abundance_map": res.abundance,
-            "peak_rss_mb_so_far": _peak_rss_mb(),
+            "abundance_map": res.abundance,  # type: ignore[attr-defined]
+            "peak_rss_mb": peak,
         }
+        if n <= 100_000:  # the MAP at fixed parameters, against the previous implementation
+            sub = det.sort_values("timestamp", kind="stable").reset_index(drop=True)
+            paths = sampler_settings(len(sub), None, None, None)[2]
+            post, s_new, c_new, _ = _call_peak_rss(
+                lambda sub=sub, foot=foot, paths=paths: label_posterior(
+                    sub, foot, model=model, priors=fixed, n_paths=paths, sample=False
+                )
+            )
+            ref, s_ref, c_ref, _ = _call_peak_rss(
+                lambda sub=sub, foot=foot, paths=paths: _reference_map(
+                    sub, foot, model, 0.8, 0.02, 0, paths
+                )
+            )
+            row.update(
+                {
+                    "fixed_map_seconds": s_new,
+                    "fixed_map_cpu_seconds": c_new,
+                    "reference_seconds": s_ref,
+                    "reference_cpu_seconds": c_ref,
+                    "speedup_vs_reference": s_ref / s_new,
+                    "cpu_speedup_vs_reference": c_ref / c_new,
+                    "same_association_as_reference": bool(
+                        np.array_equal(post.successor, ref[0])  # type: ignore[attr-defined]
+                        and np.array_equal(post.false_alarm, ref[1])  # type: ignore[attr-defined]
+                    ),
+                }
+            )
+        out[f"map_{n}"] = row
         del det, foot, res
     out["target_1000000_map_seconds"] = 60.0
     out["target_peak_rss_mb"] = 2048

@@ -2,6 +2,8 @@
 detected in m, false alarms per image from verification verdicts, each against a simulated
 truth."""
 
+from pathlib import Path
+
 import numpy as np
 import pandas as pd
 import pytest
@@ -215,3 +217,94 @@ def test_stationary_targets_reprojected_into_the_images_give_back_the_detectors_
     prior = p_detect_prior_from_views(counts["views"], counts["detected"])
     assert n_trials > 200
     assert prior.mean == pytest.approx(0.75, abs=0.06)
+
+
+def _thinned_detections(world, tmp_path, keep_urchins):
+    """The simulated survey's true detections as a point CSV: urchins in the mosaic, lobsters
+    in the raw images, and the raw images' urchins kept with probability ``keep_urchins``
+    (a detector of that P_D)."""
+    from reefcensus.survey import read_annotations
+
+    folder = Path(world["outputs"]["survey"]).parent / "truth"
+    raw = read_annotations(folder / "boxes_coco.json").table
+    rng = np.random.default_rng(11)
+    urchin = (raw["label"] == "urchin").to_numpy()
+    kept = ~urchin | (rng.random(len(raw)) < keep_urchins)
+    mosaic = pd.read_csv(folder / "mosaic_points.csv")
+    rows = pd.concat(
+        [
+            mosaic[["image_id", "u", "v", "label"]].assign(source="mosaic"),
+            raw.loc[kept, ["image_id", "u", "v", "label"]].assign(source="image"),
+        ],
+        ignore_index=True,
+    )
+    path = tmp_path / "detections.csv"
+    rows.to_csv(path, index=False)
+    return path, int(urchin.sum()), int((urchin & kept).sum())
+
+
+def test_pipeline_p_detect_prior_from_the_mosaic_urchins(world, tmp_path):
+    """Through the pipeline's own geometry: the mosaic urchins, localised and reprojected
+    into the raw images (occlusion on the survey's mesh), are the raw images' true urchins
+    (those away from the border); a detector that finds all of them gets every view
+    detected, one that finds none gets none."""
+    from reefcensus.localise.survey import localise
+    from reefcensus.pipeline.aggregation import p_detect_from_stationary
+    from reefcensus.pipeline.run import AggregateSection
+    from reefcensus.survey import load_survey, read_annotations
+
+    survey = load_survey(world["outputs"]["survey"])
+    ac = AggregateSection(p_detect_prior="from-stationary", stationary_match_px=20.0)
+    cams = (
+        survey.cameras
+        if isinstance(survey.cameras, dict)
+        else {c.camera_id: c for c in survey.cameras}
+    )
+    found = {}
+    for keep in (1.0, 0.0):
+        path, _, _ = _thinned_detections(world, tmp_path, keep)
+        det = read_annotations(path).table
+        det["detection_id"] = np.arange(len(det))
+        prior = p_detect_from_stationary(
+            localise(det, survey), survey, ac, tmp_path, convention="zyx-body"
+        )
+        found[keep] = prior.evidence
+    truth = read_annotations(Path(world["outputs"]["survey"]).parent / "truth" / "boxes_coco.json")
+    t = truth.table[truth.table["label"] == "urchin"]
+    cam = cams[survey.images["camera_id"].iloc[0]]
+    inner = t["u"].between(19.5, cam.width - 20.5) & t["v"].between(19.5, cam.height - 20.5)
+    assert found[1.0]["detected"] == found[1.0]["views"]
+    assert abs(found[1.0]["views"] - int(inner.sum())) <= 2
+    assert found[0.0]["detected"] == 0 and found[0.0]["views"] == found[1.0]["views"]
+
+
+def test_pipeline_config_of_the_evidence_priors():
+    from reefcensus.pipeline.run import AggregateSection
+
+    with pytest.raises(ValueError, match="needs verdicts"):
+        AggregateSection(false_alarm_prior="from-verdicts")
+    ok = AggregateSection(false_alarm_prior="from-verdicts", verdicts="a.json")
+    assert ok.p_detect_prior == (1.0, 1.0)
+    with pytest.raises(ValueError):
+        AggregateSection(p_detect_prior="from-somewhere")
+
+
+def test_pipeline_false_alarm_prior_from_an_annotation_file(tmp_path):
+    """Verdicts on 60 lobster detections (57 true, 3 false): 5 % of the survey's 400
+    lobster detections in 1,000 images are false alarms, 0.02 per image; a label without
+    verdicts is a clear error naming the file."""
+    from reefcensus.annotate.store import AnnotationStore
+    from reefcensus.errors import ReefcensusError
+    from reefcensus.pipeline.aggregation import false_alarms_from_verdicts
+
+    store = AnnotationStore(tmp_path / "v.json", {"img1": (640, 480)}, ["lobster"])
+    for i in range(60):
+        a = store.add(
+            {"image_id": "img1", "label": "lobster", "u": float(i), "v": 5.0, "detection_id": i}
+        )
+        store.update(a["id"], {"verdict": "false" if i < 3 else "true"})
+    prior = false_alarms_from_verdicts(tmp_path / "v.json", "lobster", detections=400, images=1000)
+    assert prior.evidence["verified_false"] == 3 and prior.evidence["verified_true"] == 57
+    assert prior.mean == pytest.approx((4 / 62) * 0.4)  # Beta(1 + 57, 1 + 3): 1 - precision
+    with pytest.raises(ReefcensusError, match=r"v\.json.*urchin"):
+        false_alarms_from_verdicts(tmp_path / "v.json", "urchin", detections=10, images=10)

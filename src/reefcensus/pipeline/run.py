@@ -24,7 +24,7 @@ from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path
 from typing import Any, Literal
 
-from pydantic import BaseModel, ConfigDict, Field
+from pydantic import BaseModel, ConfigDict, Field, model_validator
 
 from reefcensus.fileio import write_text
 from reefcensus.tomlconfig import load_toml
@@ -78,14 +78,33 @@ class AggregateSection(_Section):
     #: bayes: fix P_D or the false alarms per image instead of learning them
     p_detect: float | None = Field(default=None, gt=0, lt=1)
     false_alarms_per_image: float | None = Field(default=None, ge=0)
-    #: bayes: Beta(a, b) prior of P_D and Gamma(shape, rate) of false alarms per image
-    p_detect_prior: tuple[float, float] = (1.0, 1.0)
-    false_alarm_prior: tuple[float, float] = (1.0, 10.0)
+    #: bayes: Beta(a, b) prior of P_D, or "from-stationary": the detector's P_D on the
+    #: stationary targets (``stationary_label``, counted in the mosaic), reprojected into every
+    #: raw image that saw them and matched to that label's raw-image detections
+    p_detect_prior: tuple[float, float] | Literal["from-stationary"] = (1.0, 1.0)
+    #: bayes: Gamma(shape, rate) of false alarms per image, or "from-verdicts": the
+    #: precision of each label's detections from the verification verdicts in ``verdicts``
+    false_alarm_prior: tuple[float, float] | Literal["from-verdicts"] = (1.0, 10.0)
+    stationary_label: str = "urchin"
+    #: a view counts as detected with a detection this close (pixels); views this close to
+    #: the image border are left out
+    stationary_match_px: float = Field(default=20.0, gt=0)
+    #: how much the stationary targets' evidence counts for the mobile ones (0..1]
+    stationary_weight: float = Field(default=1.0, gt=0, le=1)
+    #: an annotation file of ``reefcensus annotate`` with verdicts on a random sample of the
+    #: detections (relative to the pipeline config)
+    verdicts: Path | None = None
     localisation_sd_m: float = Field(default=0.05, ge=0)
     #: bayes: learn the density (prior mean density_per_m2); false: density_per_m2 is known
     learn_density: bool = True
     #: bayes: MCMC sweeps (none: 1500 up to 10^4 detections, fewer above)
     sweeps: int | None = Field(default=None, ge=10)
+
+    @model_validator(mode="after")
+    def _verdicts_given(self) -> AggregateSection:
+        if self.false_alarm_prior == "from-verdicts" and self.verdicts is None:
+            raise ValueError('false_alarm_prior = "from-verdicts" needs verdicts = "FILE.json"')
+        return self
 
 
 class QuadratsSection(_Section):

@@ -6,6 +6,8 @@ bayes abundance posterior for lobsters, stationary clustering for urchins).  Out
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import pandas as pd
 
 from reefcensus.pipeline.stage import Context, Stage
@@ -16,14 +18,31 @@ def run(ctx: Context) -> dict:
 
     confirmed = ctx.config.detections.confirm_k > 0
     loc = pd.read_parquet(ctx.out / ("confirmed.parquet" if confirmed else "localised.parquet"))
-    return aggregate_by_label(loc, ctx.survey, ctx.config.aggregate, ctx.out, seed=ctx.config.seed)
+    return aggregate_by_label(
+        loc,
+        ctx.survey,
+        ctx.config.aggregate,
+        ctx.out,
+        seed=ctx.config.seed,
+        base=ctx.base,
+        convention=ctx.config.localise.convention,
+    )
+
+
+def _inputs(ctx: Context) -> list[Path]:
+    """The verification verdicts, when the false-alarm prior is derived from them."""
+    path = ctx.config.aggregate.verdicts
+    if path is None or ctx.config.aggregate.false_alarm_prior != "from-verdicts":
+        return []
+    return [path if path.is_absolute() else ctx.base / path]
 
 
 STAGE = Stage(
     name="aggregate",
     run=run,
     config=lambda cfg: {"aggregate": cfg.aggregate.model_dump(mode="json"), "seed": cfg.seed},
-    upstream=("localise", "confirm"),
+    inputs=_inputs,
+    upstream=("detections", "localise", "confirm"),
     outputs=(
         "individuals.gpkg",
         "individuals.parquet",
