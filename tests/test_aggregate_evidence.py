@@ -308,3 +308,23 @@ def test_pipeline_false_alarm_prior_from_an_annotation_file(tmp_path):
     assert prior.mean == pytest.approx((4 / 62) * 0.4)  # Beta(1 + 57, 1 + 3): 1 - precision
     with pytest.raises(ReefcensusError, match=r"v\.json.*urchin"):
         false_alarms_from_verdicts(tmp_path / "v.json", "urchin", detections=10, images=10)
+
+
+def test_calibration_with_a_p_detect_prior_from_urchins_learns_p_detect_closer_to_truth():
+    """fig5.12 surveys (35 images, ~6 detections, true P_D 0.8): with the flat prior the
+    data cannot pin P_D down; the Beta prior that 100 urchins' views give puts it near the
+    truth on every survey."""
+    from reefcensus.aggregate.experiments import calibration
+
+    table = calibration(
+        seeds=(0, 1, 2),
+        presets=("fig5.12",),
+        methods=("bayes", "bayes-urchins"),
+        sweeps=600,
+        show_progress=False,
+    )
+    learnt = table.pivot(index="seed", columns="method", values="p_detect_learnt")
+    flat = learnt["bayes (P_D, false alarms learnt)"]
+    urchins = learnt["bayes (P_D prior from 100 urchins' views)"]
+    assert (abs(urchins - 0.8) < 0.05).all()
+    assert (abs(urchins - 0.8) < abs(flat - 0.8)).all()

@@ -285,8 +285,10 @@ def calibration(
     on ``tuning_seeds`` with the truth, the exact MAP with the thesis score, and the bayes
     posterior with P_D and false alarms learnt (never given).  The models get the preset's
     nominal density and sigma^2, not the true ones.  ``methods`` picks among ``raw``,
-    ``dbscan``, ``exact``, ``bayes`` and ``stonesoup`` (Stone Soup's GM-PHD and JPDA, given
-    the true P_D and false-alarm rate).  One row per survey and method."""
+    ``dbscan``, ``exact``, ``bayes``, ``bayes-urchins`` (bayes with the Beta prior of P_D
+    that 100 urchins seen in 3-15 images each would give, :mod:`.evidence`) and
+    ``stonesoup`` (Stone Soup's GM-PHD and JPDA, given the true P_D and false-alarm rate).
+    One row per survey and method."""
     rows = []
     jobs = [
         (pr, pd_, fa, dfac, sfac)
@@ -381,6 +383,39 @@ def calibration(
                         "p_detect_learnt": lab.get("p_detect_mean", np.nan),
                         "false_alarms_learnt": lab.get("false_alarms_per_image_mean", np.nan),
                         "abundance_map": by.meta["abundance_map"],
+                    },
+                )
+            )
+        if "bayes-urchins" in methods:
+            # the evidence a survey with stationary targets gives (issue 14, 2b): 100 urchins
+            # seen in 3-15 raw images each, detected with the survey's true P_D
+            from reefcensus.aggregate.bayes import Priors
+            from reefcensus.aggregate.evidence import p_detect_prior_from_views
+
+            rng = np.random.default_rng(seed + 7919)
+            views = rng.integers(3, 16, 100)
+            prior = p_detect_prior_from_views(views, rng.binomial(views, sim.config.p_detect))
+            bu = aggregate(
+                det,
+                "bayes",
+                model=model,
+                footprints=sim.footprints,
+                priors=Priors(p_detect_beta=prior.params),
+                sweeps=sweeps,
+                seed=seed,
+            )
+            lab = next(iter(bu.meta["labels"].values()), {})
+            estimates.append(
+                (
+                    "bayes (P_D prior from 100 urchins' views)",
+                    bu.meta["abundance_mean"],
+                    bu.meta["abundance_low_95"],
+                    bu.meta["abundance_high_95"],
+                    bu.assignments,
+                    {
+                        "p_detect_learnt": lab.get("p_detect_mean", np.nan),
+                        "false_alarms_learnt": lab.get("false_alarms_per_image_mean", np.nan),
+                        "abundance_map": bu.meta["abundance_map"],
                     },
                 )
             )
