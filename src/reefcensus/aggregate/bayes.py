@@ -339,10 +339,13 @@ def _csr(n: int, src: np.ndarray, dst: np.ndarray):
     return out_ptr, in_ptr, src[by_dst].astype(np.int64), by_dst.astype(np.int64)
 
 
-def _footprint_arrays(footprints: pd.DataFrame) -> tuple[np.ndarray, np.ndarray]:
-    """Image times (sorted) and boxes ``(m, 4)`` xmin, ymin, xmax, ymax; images without a
-    finite time or box, or with an empty box, left out.  Read column by column (no copy of
-    the table: a survey of 10^6 detections has some 10^7 images)."""
+def _footprint_arrays(
+    footprints: pd.DataFrame,
+) -> tuple[np.ndarray, tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]]:
+    """Image times (sorted) and boxes, the tuple ``(xmin, ymin, xmax, ymax)`` of (m,)
+    arrays; images without a finite time or box, or with an empty box, left out.  The
+    table's own columns when they are float, sorted and clean (no copy: a survey of 10^6
+    detections has some 10^7 images)."""
     need = ["timestamp", "xmin", "ymin", "xmax", "ymax"]
     missing = [c for c in need if c not in footprints]
     if missing:
@@ -351,22 +354,17 @@ def _footprint_arrays(footprints: pd.DataFrame) -> tuple[np.ndarray, np.ndarray]
             f"image footprints lack column(s) {missing}",
             expected="timestamp, xmin, ymin, xmax, ymax (one row per image, world frame)",
         )
-    t = footprints["timestamp"].to_numpy(float)
-    order = None if bool(np.all(t[1:] >= t[:-1])) else np.argsort(t, kind="stable")
-    if order is not None:
-        t = t[order]
-    boxes = np.empty((len(t), 4))
-    for k, col in enumerate(need[1:]):
-        v = footprints[col].to_numpy(float)
-        boxes[:, k] = v if order is None else v[order]
-    bad = (
-        ~(np.isfinite(t) & np.isfinite(boxes).all(axis=1))
-        | (boxes[:, 2] <= boxes[:, 0])
-        | (boxes[:, 3] <= boxes[:, 1])
-    )
+    cols = [footprints[c].to_numpy(float) for c in need]
+    t = cols[0]
+    if not bool(np.all(t[1:] >= t[:-1])):
+        order = np.argsort(t, kind="stable")
+        cols = [c[order] for c in cols]
+    t, x0, y0, x1, y1 = cols
+    bad = ~(np.isfinite(t) & np.isfinite(x0) & np.isfinite(y0) & np.isfinite(x1) & np.isfinite(y1))
+    bad |= (x1 <= x0) | (y1 <= y0)
     if bad.any():
-        return t[~bad], boxes[~bad]
-    return t, boxes
+        t, x0, y0, x1, y1 = (c[~bad] for c in cols)
+    return t, (x0, y0, x1, y1)
 
 
 def label_posterior(
@@ -484,7 +482,13 @@ def label_posterior(
         span = max(float(img_t[w - 1] - img_t[0]), 1.0)
         margin = min(3.0 * np.sqrt(model.sigma2_m2_per_s * span), 10.0)
         aeff = sampler.effective_area(
-            img_t[:w], boxes[:w], model.sigma2_m2_per_s, grid, 4096, int(seed), margin
+            img_t[:w],
+            tuple(b[:w] for b in boxes),
+            model.sigma2_m2_per_s,
+            grid,
+            4096,
+            int(seed),
+            margin,
         ) * (len(img_t) / w)
     k_s, g_s, lam_s, real_count, rho_s = sampler.gibbs(
         out_ptr,

@@ -75,13 +75,15 @@ def _ndtr(z: float) -> float:
 
 
 @nb.njit(cache=True)
-def _p_inside(mx, my, var, box) -> float:
-    """P(N((mx, my), var I) in box), 0 beyond 5 sd."""
+def _p_inside(mx, my, var, x0, y0, x1, y1) -> float:
+    """P(N((mx, my), var I) in the box (x0, y0)-(x1, y1)), 0 beyond 5 sd."""
     s = sqrt(max(var, 1e-12))
-    if _box_distance(mx, my, box) > 5.0 * s:
+    dx = max(x0 - mx, 0.0, mx - x1)
+    dy = max(y0 - my, 0.0, my - y1)
+    if sqrt(dx * dx + dy * dy) > 5.0 * s:
         return 0.0
-    px = _ndtr((box[2] - mx) / s) - _ndtr((box[0] - mx) / s)
-    py = _ndtr((box[3] - my) / s) - _ndtr((box[1] - my) / s)
+    px = _ndtr((x1 - mx) / s) - _ndtr((x0 - mx) / s)
+    py = _ndtr((y1 - my) / s) - _ndtr((y0 - my) / s)
     return px * py
 
 
@@ -116,6 +118,7 @@ def _paths(
     sd = np.empty(ns)
     pull = np.empty(ns)  # the bridge's pull towards its end
     box = np.empty((ns, 4))
+    bx0, by0, bx1, by1 = boxes
     tp = t0
     for q in range(ns):
         i = sel[q]
@@ -127,8 +130,7 @@ def _paths(
         else:
             sd[q] = sqrt(sigma2 * h)
         tp = img_t[i]
-        for k in range(4):
-            box[q, k] = boxes[i, k]
+        box[q, 0], box[q, 1], box[q, 2], box[q, 3] = bx0[i], by0[i], bx1[i], by1[i]
     gamma = np.uint64(0x9E3779B97F4A7C15)
     for _p in range(n_paths):
         n1, n2, state = _normals(state)
@@ -163,17 +165,18 @@ SCAN_BLOCK = 32
 @nb.njit(cache=True, parallel=True)
 def _block_boxes(boxes, size):
     """Bounding box (xmin, ymin, xmax, ymax) of each run of ``size`` consecutive images."""
-    m = boxes.shape[0]
+    bx0, by0, bx1, by1 = boxes
+    m = bx0.shape[0]
     nb_ = (m + size - 1) // size
     out = np.empty((nb_, 4))
     for k in nb.prange(nb_):
         lo, hi = k * size, min((k + 1) * size, m)
-        x0, y0, x1, y1 = boxes[lo, 0], boxes[lo, 1], boxes[lo, 2], boxes[lo, 3]
+        x0, y0, x1, y1 = bx0[lo], by0[lo], bx1[lo], by1[lo]
         for i in range(lo + 1, hi):
-            x0 = min(x0, boxes[i, 0])
-            y0 = min(y0, boxes[i, 1])
-            x1 = max(x1, boxes[i, 2])
-            y1 = max(y1, boxes[i, 3])
+            x0 = min(x0, bx0[i])
+            y0 = min(y0, by0[i])
+            x1 = max(x1, bx1[i])
+            y1 = max(y1, by1[i])
         out[k, 0], out[k, 1], out[k, 2], out[k, 3] = x0, y0, x1, y1
     return out
 
@@ -216,13 +219,15 @@ def miss_terms(
     is Markov, so sampling it at those image times alone is exact.  The other images (small
     ``p``, or beyond the first 256 selected) enter as independent, to second order:
     ``-P_D Σp - P_D² Σp² / 2``.  Rows run in parallel, each with its own counter-based random
-    stream (the same numbers on any number of threads).  ``img_t`` sorted; ``boxes`` (m, 4)
-    xmin, ymin, xmax, ymax.
+    stream (the same numbers on any number of threads).  ``img_t`` sorted; ``boxes`` the
+    images' (xmin, ymin, xmax, ymax), a tuple of four (m,) arrays (columns of the footprint
+    table, not copied).
 
     The scan skips whole blocks of ``scan_block`` images (0: none) whose bounding box is
     beyond 5 sd of the position at the block's longest lag (every image in it has ``p = 0``,
     so the terms are exactly those of the image-by-image scan)."""
     n, G, m = t.shape[0], grid.shape[0], img_t.shape[0]
+    bx0, by0, bx1, by1 = boxes
     B = max(scan_block, 1)
     skip = p_sim > 0.0 and scan_block > 0  # with p_sim <= 0 an image with p = 0 is simulated
     blocks = _block_boxes(boxes, B) if skip else np.empty((0, 4))
@@ -257,7 +262,7 @@ def miss_terms(
                     if _box_distance(x[j], y[j], blocks[i // B]) > 5.0 * s_far:
                         i += step * B
                         continue
-                p = _p_inside(x[j], y[j], sigma2 * dt + loc_var, boxes[i])
+                p = _p_inside(x[j], y[j], sigma2 * dt + loc_var, bx0[i], by0[i], bx1[i], by1[i])
                 if p >= p_sim and ns < cap:
                     sel[ns] = i
                     ns += 1
@@ -320,7 +325,7 @@ def miss_terms(
             mx = x[a] + f * (x[b2] - x[a])
             my = y[a] + f * (y[b2] - y[a])
             var = sigma2 * (img_t[i] - ta) * (tb - img_t[i]) / span + loc_var
-            p = _p_inside(mx, my, var, boxes[i])
+            p = _p_inside(mx, my, var, bx0[i], by0[i], bx1[i], by1[i])
             if p >= p_sim and ns < cap:
                 sel[ns] = i
                 ns += 1
@@ -365,8 +370,9 @@ def effective_area(img_t, boxes, sigma2, grid, n_walkers, seed, margin):
     random walks start uniformly over the footprints' bounding box grown by ``margin`` and
     are followed through every image (in ``c`` footprints: ``1 - (1 - P_D)^c``)."""
     m, G = img_t.shape[0], grid.shape[0]
-    x0, y0 = boxes[:, 0].min() - margin, boxes[:, 1].min() - margin
-    x1, y1 = boxes[:, 2].max() + margin, boxes[:, 3].max() + margin
+    bx0, by0, bx1, by1 = boxes
+    x0, y0 = bx0.min() - margin, by0.min() - margin
+    x1, y1 = bx1.max() + margin, by1.max() + margin
     area = (x1 - x0) * (y1 - y0)
     acc = np.zeros((n_walkers, G))
     base = _mix(np.uint64(seed) * np.uint64(0x9E3779B97F4A7C15) + np.uint64(7))
@@ -387,8 +393,7 @@ def effective_area(img_t, boxes, sigma2, grid, n_walkers, seed, margin):
                 cx += sd * n1
                 cy += sd * n2
                 tp = img_t[i]
-            b = boxes[i]
-            if b[0] <= cx <= b[2] and b[1] <= cy <= b[3]:
+            if bx0[i] <= cx <= bx1[i] and by0[i] <= cy <= by1[i]:
                 c += 1
         for g in range(G):
             acc[w, g] = 1.0 - (1.0 - grid[g]) ** c
