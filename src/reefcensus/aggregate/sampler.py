@@ -75,13 +75,15 @@ def _ndtr(z: float) -> float:
 
 
 @nb.njit(cache=True)
-def _p_inside(mx, my, var, box) -> float:
-    """P(N((mx, my), var I) in box), 0 beyond 5 sd."""
+def _p_inside(mx, my, var, x0, y0, x1, y1) -> float:
+    """P(N((mx, my), var I) in the box (x0, y0)-(x1, y1)), 0 beyond 5 sd."""
     s = sqrt(max(var, 1e-12))
-    if _box_distance(mx, my, box) > 5.0 * s:
+    dx = max(x0 - mx, 0.0, mx - x1)
+    dy = max(y0 - my, 0.0, my - y1)
+    if sqrt(dx * dx + dy * dy) > 5.0 * s:
         return 0.0
-    px = _ndtr((box[2] - mx) / s) - _ndtr((box[0] - mx) / s)
-    py = _ndtr((box[3] - my) / s) - _ndtr((box[1] - my) / s)
+    px = _ndtr((x1 - mx) / s) - _ndtr((x0 - mx) / s)
+    py = _ndtr((y1 - my) / s) - _ndtr((y0 - my) / s)
     return px * py
 
 
@@ -106,41 +108,104 @@ def _paths(
 ):
     """Histogram of how many of the ``ns`` selected images each simulated path is inside:
     a random walk from (x0, y0) at t0 (times in ``sel`` order), or a Brownian bridge to
-    (x1, y1) at t1; both ends blurred by the localisation error."""
+    (x1, y1) at t1; both ends blurred by the localisation error.
+
+    Each path draws one pair of normals for its start, one for its end (skipped, not drawn,
+    for a walk: the stream is counter-based) and one per image; the step sizes and the
+    images' boxes are the same for every path, so they are computed once."""
     hist[:] = 0.0
     max_c = hist.shape[0] - 1
+    sd = np.empty(ns)
+    pull = np.empty(ns)  # the bridge's pull towards its end
+    box = np.empty((ns, 4))
+    bx0, by0, bx1, by1 = boxes
+    tp = t0
+    for q in range(ns):
+        i = sel[q]
+        h = abs(img_t[i] - tp)
+        if bridge:
+            rest = t1 - tp
+            sd[q] = sqrt(sigma2 * h * (t1 - img_t[i]) / rest)
+            pull[q] = h / rest
+        else:
+            sd[q] = sqrt(sigma2 * h)
+        tp = img_t[i]
+        box[q, 0], box[q, 1], box[q, 2], box[q, 3] = bx0[i], by0[i], bx1[i], by1[i]
+    gamma = np.uint64(0x9E3779B97F4A7C15)
     for _p in range(n_paths):
         n1, n2, state = _normals(state)
         cx = x0 + loc_sd * n1
         cy = y0 + loc_sd * n2
-        n1, n2, state = _normals(state)
-        ex = x1 + loc_sd * n1
-        ey = y1 + loc_sd * n2
-        tp = t0
+        ex = ey = 0.0
+        if bridge:
+            n1, n2, state = _normals(state)
+            ex = x1 + loc_sd * n1
+            ey = y1 + loc_sd * n2
+        else:  # the end's pair is not used: step the stream past it
+            state = state + gamma
+            state = state + gamma
         c = 0
         for q in range(ns):
-            i = sel[q]
-            h = abs(img_t[i] - tp)
             if bridge:
-                rest = t1 - tp
-                sd = sqrt(sigma2 * h * (t1 - img_t[i]) / rest)
-                cx += (h / rest) * (ex - cx)
-                cy += (h / rest) * (ey - cy)
-            else:
-                sd = sqrt(sigma2 * h)
+                cx += pull[q] * (ex - cx)
+                cy += pull[q] * (ey - cy)
             n1, n2, state = _normals(state)
-            cx += sd * n1
-            cy += sd * n2
-            tp = img_t[i]
-            b = boxes[i]
-            if b[0] <= cx <= b[2] and b[1] <= cy <= b[3]:
+            cx += sd[q] * n1
+            cy += sd[q] * n2
+            if box[q, 0] <= cx <= box[q, 2] and box[q, 1] <= cy <= box[q, 3]:
                 c += 1
         hist[min(c, max_c)] += 1.0
 
 
+#: images per block of the footprint scan (a block whose bounding box is beyond every image's
+#: 5-sd reach is skipped whole)
+SCAN_BLOCK = 32
+
+
+@nb.njit(cache=True, parallel=True)
+def _block_boxes(boxes, size):
+    """Bounding box (xmin, ymin, xmax, ymax) of each run of ``size`` consecutive images."""
+    bx0, by0, bx1, by1 = boxes
+    m = bx0.shape[0]
+    nb_ = (m + size - 1) // size
+    out = np.empty((nb_, 4))
+    for k in nb.prange(nb_):
+        lo, hi = k * size, min((k + 1) * size, m)
+        x0, y0, x1, y1 = bx0[lo], by0[lo], bx1[lo], by1[lo]
+        for i in range(lo + 1, hi):
+            x0 = min(x0, bx0[i])
+            y0 = min(y0, by0[i])
+            x1 = max(x1, bx1[i])
+            y1 = max(y1, by1[i])
+        out[k, 0], out[k, 1], out[k, 2], out[k, 3] = x0, y0, x1, y1
+    return out
+
+
+@nb.njit(cache=True)
+def _rect_gap(ax0, ay0, ax1, ay1, box) -> float:
+    """Distance between the rectangle (ax0, ay0)-(ax1, ay1) and ``box``."""
+    dx = max(box[0] - ax1, 0.0, ax0 - box[2])
+    dy = max(box[1] - ay1, 0.0, ay0 - box[3])
+    return sqrt(dx * dx + dy * dy)
+
+
 @nb.njit(cache=True, parallel=True)
 def miss_terms(
-    t, x, y, img_t, boxes, src, dst, sigma2, loc_sd, horizon_s, grid, n_paths, seed, p_sim
+    t,
+    x,
+    y,
+    img_t,
+    boxes,
+    src,
+    dst,
+    sigma2,
+    loc_sd,
+    horizon_s,
+    grid,
+    n_paths,
+    seed,
+    p_sim,
+    scan_block=SCAN_BLOCK,
 ):
     """Missed-detection log terms on the ``P_D`` grid: ``(before (n, G), after (n, G),
     between (L, G))``, each ``ln P(no detection in those images)``.
@@ -154,9 +219,18 @@ def miss_terms(
     is Markov, so sampling it at those image times alone is exact.  The other images (small
     ``p``, or beyond the first 256 selected) enter as independent, to second order:
     ``-P_D Σp - P_D² Σp² / 2``.  Rows run in parallel, each with its own counter-based random
-    stream (the same numbers on any number of threads).  ``img_t`` sorted; ``boxes`` (m, 4)
-    xmin, ymin, xmax, ymax."""
+    stream (the same numbers on any number of threads).  ``img_t`` sorted; ``boxes`` the
+    images' (xmin, ymin, xmax, ymax), a tuple of four (m,) arrays (columns of the footprint
+    table, not copied).
+
+    The scan skips whole blocks of ``scan_block`` images (0: none) whose bounding box is
+    beyond 5 sd of the position at the block's longest lag (every image in it has ``p = 0``,
+    so the terms are exactly those of the image-by-image scan)."""
     n, G, m = t.shape[0], grid.shape[0], img_t.shape[0]
+    bx0, by0, bx1, by1 = boxes
+    B = max(scan_block, 1)
+    skip = p_sim > 0.0 and scan_block > 0  # with p_sim <= 0 an image with p = 0 is simulated
+    blocks = _block_boxes(boxes, B) if skip else np.empty((0, 4))
     before = np.zeros((n, G), dtype=np.float32)
     after = np.zeros((n, G), dtype=np.float32)
     between = np.zeros((src.shape[0], G), dtype=np.float32)
@@ -181,7 +255,14 @@ def miss_terms(
                 dt = abs(img_t[i] - t[j])
                 if dt > horizon_s:
                     break
-                p = _p_inside(x[j], y[j], sigma2 * dt + loc_var, boxes[i])
+                if skip and (i % B == 0 if step > 0 else (i + 1) % B == 0) and i // B < m // B:
+                    # a whole block ahead: its longest lag is at its far end
+                    far = i + step * (B - 1)
+                    s_far = sqrt(max(sigma2 * abs(img_t[far] - t[j]) + loc_var, 1e-12))
+                    if _box_distance(x[j], y[j], blocks[i // B]) > 5.0 * s_far:
+                        i += step * B
+                        continue
+                p = _p_inside(x[j], y[j], sigma2 * dt + loc_var, bx0[i], by0[i], bx1[i], by1[i])
                 if p >= p_sim and ns < cap:
                     sel[ns] = i
                     ns += 1
@@ -229,12 +310,22 @@ def miss_terms(
         s1 = 0.0
         s2 = 0.0
         i = _first_after(img_t, ta + eps)
+        # the bridge's mean stays on the segment a-b and its variance is at most
+        # sigma2 span / 4 + loc_var: a block beyond 5 sd of the whole segment is skipped
+        # (margins far above rounding)
+        sx0, sx1 = min(x[a], x[b2]) - 1e-6, max(x[a], x[b2]) + 1e-6
+        sy0, sy1 = min(y[a], y[b2]) - 1e-6, max(y[a], y[b2]) + 1e-6
+        reach = 5.0 * sqrt(sigma2 * span * 0.25 + loc_var) * (1.0 + 1e-6) + 1e-6
         while i < m and img_t[i] < tb - eps:
+            if skip and i % B == 0 and i // B < m // B:
+                if _rect_gap(sx0, sy0, sx1, sy1, blocks[i // B]) > reach:
+                    i += B
+                    continue
             f = (img_t[i] - ta) / span
             mx = x[a] + f * (x[b2] - x[a])
             my = y[a] + f * (y[b2] - y[a])
             var = sigma2 * (img_t[i] - ta) * (tb - img_t[i]) / span + loc_var
-            p = _p_inside(mx, my, var, boxes[i])
+            p = _p_inside(mx, my, var, bx0[i], by0[i], bx1[i], by1[i])
             if p >= p_sim and ns < cap:
                 sel[ns] = i
                 ns += 1
@@ -279,8 +370,9 @@ def effective_area(img_t, boxes, sigma2, grid, n_walkers, seed, margin):
     random walks start uniformly over the footprints' bounding box grown by ``margin`` and
     are followed through every image (in ``c`` footprints: ``1 - (1 - P_D)^c``)."""
     m, G = img_t.shape[0], grid.shape[0]
-    x0, y0 = boxes[:, 0].min() - margin, boxes[:, 1].min() - margin
-    x1, y1 = boxes[:, 2].max() + margin, boxes[:, 3].max() + margin
+    bx0, by0, bx1, by1 = boxes
+    x0, y0 = bx0.min() - margin, by0.min() - margin
+    x1, y1 = bx1.max() + margin, by1.max() + margin
     area = (x1 - x0) * (y1 - y0)
     acc = np.zeros((n_walkers, G))
     base = _mix(np.uint64(seed) * np.uint64(0x9E3779B97F4A7C15) + np.uint64(7))
@@ -301,8 +393,7 @@ def effective_area(img_t, boxes, sigma2, grid, n_walkers, seed, margin):
                 cx += sd * n1
                 cy += sd * n2
                 tp = img_t[i]
-            b = boxes[i]
-            if b[0] <= cx <= b[2] and b[1] <= cy <= b[3]:
+            if bx0[i] <= cx <= bx1[i] and by0[i] <= cy <= by1[i]:
                 c += 1
         for g in range(G):
             acc[w, g] = 1.0 - (1.0 - grid[g]) ** c
@@ -581,3 +672,122 @@ def gibbs(
             lam_out[s] = lam
             rho_out[s] = rho
     return k_out, g_out, lam_out, real_count, rho_out
+
+
+@nb.njit(cache=True)
+def _lsap_dense(cost, col4row):
+    """Minimum-cost perfect assignment of a square cost matrix (``inf``: forbidden), by
+    shortest augmenting paths (Crouse 2016, the algorithm of scipy's
+    ``linear_sum_assignment``); writes each row's column into ``col4row``."""
+    N = cost.shape[0]
+    u = np.zeros(N)
+    v = np.zeros(N)
+    spc = np.empty(N)
+    path = np.full(N, -1, dtype=np.int64)
+    row4col = np.full(N, -1, dtype=np.int64)
+    col4row[:] = -1
+    sr = np.zeros(N, dtype=np.bool_)
+    sc = np.zeros(N, dtype=np.bool_)
+    remaining = np.empty(N, dtype=np.int64)
+    for cur in range(N):
+        min_val = 0.0
+        i = cur
+        n_rem = N
+        for it in range(N):
+            remaining[it] = N - it - 1
+        sr[:] = False
+        sc[:] = False
+        spc[:] = np.inf
+        sink = -1
+        while sink == -1:
+            index = -1
+            lowest = np.inf
+            sr[i] = True
+            for it in range(n_rem):
+                j = remaining[it]
+                r = min_val + cost[i, j] - u[i] - v[j]
+                if r < spc[j]:
+                    path[j] = i
+                    spc[j] = r
+                if spc[j] < lowest or (spc[j] == lowest and row4col[j] == -1):
+                    lowest = spc[j]
+                    index = it
+            min_val = lowest
+            if min_val == np.inf or index < 0:
+                return False  # no perfect assignment
+            j = remaining[index]
+            if row4col[j] == -1:
+                sink = j
+            else:
+                i = row4col[j]
+            sc[j] = True
+            n_rem -= 1
+            remaining[index] = remaining[n_rem]
+        u[cur] += min_val
+        for r_ in range(N):
+            if sr[r_] and r_ != cur:
+                u[r_] += min_val - spc[col4row[r_]]
+        for c_ in range(N):
+            if sc[c_]:
+                v[c_] -= min_val - spc[c_]
+        j = sink
+        while True:
+            i = path[j]
+            row4col[j] = i
+            nxt = col4row[i]
+            col4row[i] = j
+            j = nxt
+            if i == cur:
+                break
+    return True
+
+
+@nb.njit(cache=True, parallel=True)
+def assign_blocks(indptr, indices, data, block_start, block_size):
+    """Exact assignment of each diagonal block of a sparse square matrix (CSR ``indptr,
+    indices, data``; block ``b`` is rows and columns ``block_start[b] ..
+    block_start[b] + block_size[b]``; no entry outside the blocks): each block as a dense
+    matrix (absent entries forbidden), the blocks in parallel.  Returns each row's column
+    and, per block, whether it has a perfect assignment."""
+    n_rows = indptr.shape[0] - 1
+    match = np.full(n_rows, -1, dtype=np.int64)
+    ok = np.ones(block_start.shape[0], dtype=np.bool_)
+    for b in nb.prange(block_start.shape[0]):
+        s0, N = block_start[b], block_size[b]
+        cost = np.full((N, N), np.inf)
+        for r in range(N):
+            for e in range(indptr[s0 + r], indptr[s0 + r + 1]):
+                cost[r, indices[e] - s0] = data[e]
+        col = np.empty(N, dtype=np.int64)
+        ok[b] = _lsap_dense(cost, col)
+        for r in range(N):
+            match[s0 + r] = s0 + col[r]
+    return match, ok
+
+
+@nb.njit(cache=True)
+def chain_order(succ):
+    """Tracks of a successor array (``-1``: none), as :func:`reefcensus.aggregate.exact.chains`
+    gives them but flat: ``order`` (n,) the detections track by track (tracks by their first
+    detection, each in time order) and ``ptr`` (tracks + 1,) where each track starts."""
+    n = succ.shape[0]
+    has_pred = np.zeros(n, dtype=np.bool_)
+    for j in range(n):
+        if succ[j] >= 0:
+            has_pred[succ[j]] = True
+    order = np.empty(n, dtype=np.int64)
+    ptr = np.empty(n + 1, dtype=np.int64)
+    k = 0
+    n_tracks = 0
+    for j in range(n):
+        if has_pred[j]:
+            continue
+        ptr[n_tracks] = k
+        n_tracks += 1
+        i = j
+        while i >= 0:
+            order[k] = i
+            k += 1
+            i = succ[i]
+    ptr[n_tracks] = k
+    return order[:k], ptr[: n_tracks + 1]
