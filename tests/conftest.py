@@ -9,7 +9,8 @@ from pathlib import Path
 
 import pytest
 
-REAL = Path(__file__).resolve().parents[2] / "shared" / "data" / "real"
+#: real files written by other software, shipped with the tests (sources: SOURCES.md there)
+REAL = Path(__file__).resolve().parent / "data" / "real"
 
 
 @pytest.fixture(scope="session")

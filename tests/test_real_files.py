@@ -32,7 +32,9 @@ FACTS: dict[str, dict] = {
     "trimesh_textured_tetrahedron.obj": {"format": "obj", "vertices": 4, "triangles": 4},
     "trimesh_comments.off": {"format": "off", "vertices": 8, "triangles": 12},
     "trimesh_20mm-xyz-cube.stl": {"format": "stl", "triangles": 260, "vertices": 780},
+    "mcap_coral_colony.ply": {"format": "ply", "vertices": 5568, "triangles": 10939},
     # rasters
+    "horseshoe_dem.tif": {"width": 800, "height": 800, "bands": 1, "nodata_fraction": 0.0},
     "rasterio_byte.tif": {"width": 20, "height": 20, "bands": 1, "crs": "EPSG:26711"},
     "rasterio_RGBA.uint16.tif": {"width": 634, "height": 411, "bands": 4, "crs": "EPSG:32612"},
     "rasterio_alpha.tif": {"width": 1223, "height": 1223, "bands": 4, "crs": "EPSG:3857"},
@@ -90,7 +92,8 @@ def test_every_corpus_file_has_facts_and_a_source():
     sources = (REAL / "SOURCES.md").read_text()
     for name in files:
         assert f"`{name}`" in sources, f"{name} has no row in SOURCES.md"
-    assert sum(p.stat().st_size for p in REAL.iterdir()) < 2_000_000
+    # small enough to ship: 0.7 MB of software-written files + the 1.8 MB habtools DEM and mesh
+    assert sum(p.stat().st_size for p in REAL.iterdir()) < 2_600_000
 
 
 @pytest.mark.parametrize("name", sorted(FACTS))
