@@ -1,4 +1,4 @@
-"""``python -m reefcensus``: the ``reefcensus`` command, for environments without the script."""
+"""``python -m reefcensus``: the command line."""
 
 from reefcensus.cli import main
 
