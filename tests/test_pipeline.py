@@ -217,6 +217,22 @@ def test_detector_units_resume(detector_run, world, tmp_path):
     )
 
 
+def test_a_rerun_resumes_every_stage_and_keeps_the_validation(detector_run, world, tmp_path):
+    """What `reefcensus demo` prints a second time (the detector against the truth) comes
+    from the resumed report stage's record."""
+    import shutil
+
+    out, record = detector_run
+    shutil.copytree(out, tmp_path / "again")
+    again = run_pipeline(
+        world["outputs"]["survey"], tmp_path / "again", detector_config(), show_progress=False
+    )
+    assert all(st["resumed"] for st in again["stages"].values())
+    assert again["validation"] == record["validation"]
+    assert again["validation_segment"] == record["validation_segment"]
+    assert again["summary"] == record["summary"]
+
+
 def test_detections_path_and_checkpoint_are_exclusive(world, tmp_path):
     from reefcensus.errors import ReefcensusError
 

@@ -2,6 +2,7 @@
 
 import hashlib
 import json
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -30,6 +31,34 @@ def test_same_seed_gives_byte_identical_files(world, tmp_path):
     assert (
         digest(first)["mosaic.tif"] != digest(Path(other["outputs"]["survey"]).parent)["mosaic.tif"]
     )
+
+
+def test_reuse_keeps_a_finished_survey_and_only_that(world, tmp_path):
+    import shutil
+
+    from reefcensus.simulate.world import rendered_world
+
+    first = Path(world["outputs"]["survey"]).parent
+    copy = tmp_path / "copy"
+    shutil.copytree(first, copy)  # copy2: the files' times kept
+    times = {p: p.stat().st_mtime_ns for p in copy.rglob("*") if p.is_file()}
+    kept = simulate_world(copy, "tiny", seed=0, show_progress=False, reuse=True)
+    assert kept["reused"] is True
+    assert {k: kept[k] for k in ("images", "urchins", "lobsters", "triangles")} == {
+        k: world[k] for k in ("images", "urchins", "lobsters", "triangles")
+    }
+    assert kept["outputs"]["survey"] == str(copy / "survey.toml")
+    assert {p: p.stat().st_mtime_ns for p in copy.rglob("*") if p.is_file()} == times
+    cfg = PRESETS["tiny"]
+    assert rendered_world(copy, "tiny", cfg, 0) is not None
+    assert rendered_world(copy, "tiny", cfg, 1) is None  # another seed
+    assert rendered_world(copy, "demo", cfg, 0) is None  # another preset
+    assert rendered_world(copy, "tiny", replace(cfg, altitude_m=2.5), 0) is None  # settings
+    (copy / "mosaic.tif").unlink()
+    assert rendered_world(copy, "tiny", cfg, 0) is None  # a file missing
+    (copy / "simulation.json").unlink()  # written last: an interrupted render has none
+    assert rendered_world(first, "tiny", cfg, 0) is not None
+    assert rendered_world(copy, "tiny", cfg, 0) is None
 
 
 def truth(world):

@@ -109,9 +109,11 @@ def demo(
     from reefcensus.simulate.world import simulate_world
     from reefcensus.survey import load_survey, read_annotations
 
-    sim = simulate_world(out_dir / "survey", "demo", seed=seed)
+    # a survey already rendered there with this seed is kept: a rerun resumes every stage
+    sim = simulate_world(out_dir / "survey", "demo", seed=seed, reuse=True)
     toml = Path(sim["outputs"]["survey"])
-    err.print(f"demo survey rendered into {toml.parent}", highlight=False)
+    done = "already rendered (kept)" if sim.get("reused") else "rendered"
+    err.print(f"demo survey {done} in {toml.parent}", highlight=False)
     truth_boxes = toml.parent / "truth" / "boxes_coco.json"
     survey = load_survey(toml)
     result = survey.info()

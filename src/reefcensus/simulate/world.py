@@ -419,19 +419,61 @@ def _write_geotiff(path: Path, data: np.ndarray, transform, crs, nodata=None) ->
         ds.write(data)
 
 
+def _outputs(out: Path) -> dict[str, str]:
+    return {
+        "survey": str(out / "survey.toml"),
+        "mosaic": str(out / "mosaic.tif"),
+        "dem": str(out / "dem.tif"),
+        "mesh": str(out / "mesh.ply"),
+        "images": str(out / "images"),
+        "truth": str(out / "truth"),
+    }
+
+
+def rendered_world(out_dir: str | Path, preset: str, cfg: WorldConfig, seed: int) -> dict | None:
+    """The summary of the survey already rendered in ``out_dir`` with this very preset, seed
+    and settings (its ``simulation.json``, written last, says so, and its files are there),
+    or None."""
+    out = Path(out_dir)
+    try:
+        meta = json.loads((out / "simulation.json").read_text())
+    except (OSError, ValueError):
+        return None
+    same = (
+        meta.get("preset") == preset
+        and meta.get("seed") == seed
+        and meta.get("config") == json.loads(json.dumps(asdict(cfg)))
+        and "summary" in meta
+    )
+    if not same or not all(Path(p).exists() for p in _outputs(out).values()):
+        return None
+    return {**meta["summary"], "outputs": _outputs(out), "reused": True}
+
+
 def simulate_world(
     out_dir: str | Path,
     preset: str | WorldConfig = "demo",
     *,
     seed: int = 0,
     show_progress: bool = True,
+    reuse: bool = False,
     **overrides,
 ) -> dict:
-    """Write a rendered survey into ``out_dir``; returns a summary with the output paths."""
+    """Write a rendered survey into ``out_dir``; returns a summary with the output paths.
+
+    With ``reuse``, a survey already rendered there with the same preset, seed and settings
+    is kept as it is (same seed, same bytes: rendering again would only change the files'
+    times, and with them the fingerprints a resumed ``reefcensus run`` compares); the summary
+    then has ``reused = True``."""
     cfg = PRESETS[preset] if isinstance(preset, str) else preset
     if overrides:
         cfg = replace(cfg, **overrides)
     out = Path(out_dir)
+    name = preset if isinstance(preset, str) else "custom"
+    if reuse and (done := rendered_world(out, name, cfg, seed)) is not None:
+        return done
+    # written last: while it is missing, the folder does not hold a finished survey
+    (out / "simulation.json").unlink(missing_ok=True)
     (out / "images").mkdir(parents=True, exist_ok=True)
     (out / "truth").mkdir(exist_ok=True)
     rng = np.random.default_rng(seed)
@@ -670,33 +712,22 @@ format = "oplab"
 {images_toml}''',
         encoding="utf-8",
     )
-    (out / "simulation.json").write_text(
-        json.dumps(
-            {
-                "preset": preset if isinstance(preset, str) else "custom",
-                "seed": seed,
-                "config": asdict(cfg),
-            },
-            indent=2,
-            sort_keys=True,
-        )
-    )
-    return {
+    summary = {
         "images": len(frames),
         "individuals": int(tracks["individual_id"].nunique()),
         "urchins": len(urchins),
         "lobsters": int(lobsters["individual_id"].nunique()),
         "detections": len(coco["annotations"]),
         "triangles": len(faces),
-        "outputs": {
-            "survey": str(toml),
-            "mosaic": str(out / "mosaic.tif"),
-            "dem": str(out / "dem.tif"),
-            "mesh": str(out / "mesh.ply"),
-            "images": str(out / "images"),
-            "truth": str(out / "truth"),
-        },
     }
+    (out / "simulation.json").write_text(
+        json.dumps(
+            {"preset": name, "seed": seed, "config": asdict(cfg), "summary": summary},
+            indent=2,
+            sort_keys=True,
+        )
+    )
+    return {**summary, "outputs": _outputs(out)}
 
 
 def _truth_boxes(images, cameras, R, centres, urchins, lobsters, caster) -> dict:
