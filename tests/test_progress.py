@@ -7,7 +7,7 @@ import re
 import time
 
 from reefcensus import progress as progress_mod
-from reefcensus.progress import progress, progress_bar, say
+from reefcensus.progress import heartbeat, progress, progress_bar, say
 
 LINE = re.compile(
     r"^(?P<what>.+): (?P<done>\d+)/(?P<total>\d+) \((?P<pct>\d+) %\), \d+ s elapsed, "
@@ -78,3 +78,19 @@ def test_messages_are_never_wrapped(capsys):
     long = "[aggregate] " + "settings changed " * 12
     say(long.replace("[", "\\["))
     assert capsys.readouterr().err.strip() == long.strip()
+
+
+def test_heartbeat_fills_the_silences_between_loops(monkeypatch, capsys):
+    monkeypatch.setattr(progress_mod, "LOG_INTERVAL_S", 0.1)
+    with heartbeat("[report] running (stage 9 of 9)"):
+        time.sleep(0.35)  # nothing else printed: a line every 0.1 s
+    quiet = _lines(capsys.readouterr().err)
+    assert len(quiet) >= 2, quiet
+    line = re.compile(r"\[report\] running \(stage 9 of 9\), \d+ s elapsed")
+    assert all(line.fullmatch(x) for x in quiet), quiet
+    monkeypatch.setattr(progress_mod, "LOG_INTERVAL_S", 0.5)
+    with heartbeat("[detections] running (stage 1 of 9)"):
+        for _ in progress(range(6), description="detecting in images"):
+            time.sleep(0.2)  # the loop's own lines (every 0.4 s) keep stderr busy
+    busy = _lines(capsys.readouterr().err)
+    assert busy and not any(x.startswith("[detections]") for x in busy), busy

@@ -1,11 +1,12 @@
 """Progress on stderr (stdout stays clean for ``--json``).
 
 On a terminal: rich progress bars.  Anywhere else (a log file, CI, ``2>log``): plain lines,
-one at least every :data:`LOG_INTERVAL_S` seconds while a loop runs, saying what is being
+never more than :data:`LOG_INTERVAL_S` seconds apart while a loop runs, saying what is being
 done, how far it is and the time left, e.g.
 ``detecting in images: 3/6 (50 %), 31 s elapsed, ETA 31 s``.  The lines come from a
 background thread, so a single slow step (one chunk of images) still leaves a trace; a loop
-that ends before the first interval prints nothing.
+that ends before the first interval prints nothing.  :func:`heartbeat` covers what lies
+between loops (the pipeline runs every stage inside one).
 """
 
 from __future__ import annotations
@@ -24,8 +25,17 @@ T = TypeVar("T")
 
 _console = Console(stderr=True)
 
-#: seconds between two plain progress lines when stderr is not a terminal
+#: when stderr is not a terminal, it never stays silent longer than this (seconds): a loop
+#: prints a line every 0.8 times this, :func:`heartbeat` fills what lies between loops
 LOG_INTERVAL_S = 10.0
+
+#: when the last line went to stderr (monotonic clock), for :func:`heartbeat`
+_last_line_at = [time.monotonic()]
+
+
+def _print(text: str, *, markup: bool = False) -> None:
+    _console.print(text, highlight=False, markup=markup, soft_wrap=True)
+    _last_line_at[0] = time.monotonic()
 
 
 def _duration(seconds: float) -> str:
@@ -65,7 +75,7 @@ class _LogLines:
 
     def _line(self) -> None:
         self.printed = True
-        _console.print(self.line_text(), highlight=False, markup=False, soft_wrap=True)
+        _print(self.line_text())
 
     def stop(self) -> None:
         self._stop.set()
@@ -74,23 +84,18 @@ class _LogLines:
         if self.printed:  # a loop that was reported on says that it ended, and when
             elapsed = _duration(time.monotonic() - self._t0)
             how_far = f"{self.done:g}/{self.total:g}" if self.total else f"{self.done:g}"
-            _console.print(
-                f"{self.description}: {how_far} done in {elapsed}",
-                highlight=False,
-                markup=False,
-                soft_wrap=True,
-            )
+            _print(f"{self.description}: {how_far} done in {elapsed}")
 
 
 def _log_lines(description: str, total: float | None) -> _LogLines:
-    return _LogLines(description, total, LOG_INTERVAL_S).start()
+    return _LogLines(description, total, 0.8 * LOG_INTERVAL_S).start()
 
 
 def progress(
     items: Iterable[T], *, description: str, total: float | None = None, enabled: bool = True
 ) -> Iterator[T]:
-    """Iterate ``items`` with a progress bar on stderr (a terminal) or a plain line at least
-    every :data:`LOG_INTERVAL_S` seconds (anything else)."""
+    """Iterate ``items`` with a progress bar on stderr (a terminal) or a plain line every
+    0.8 x :data:`LOG_INTERVAL_S` seconds (anything else)."""
     if not enabled:
         yield from items
         return
@@ -111,7 +116,37 @@ def progress(
 def say(message: str, *, enabled: bool = True) -> None:
     """A one-line status message on stderr (never wrapped, whatever the width)."""
     if enabled:
-        _console.print(message, highlight=False, soft_wrap=True)
+        _print(message, markup=True)
+
+
+@contextmanager
+def heartbeat(description: str, *, enabled: bool = True) -> Iterator[None]:
+    """While the block runs, when stderr is not a terminal: a line ``DESCRIPTION, 20 s
+    elapsed`` whenever nothing else went to stderr for :data:`LOG_INTERVAL_S` seconds (a
+    stage's set-up, or a step without a loop of its own), so a log never falls silent for
+    longer.  On a terminal the bars show the progress, and this prints nothing."""
+    if not enabled or sys.stderr.isatty():
+        yield
+        return
+    t0 = time.monotonic()
+    stop = threading.Event()
+
+    def beat() -> None:
+        while True:
+            due = max(_last_line_at[0], t0) + LOG_INTERVAL_S
+            if stop.wait(max(0.0, due - time.monotonic())):
+                return
+            now = time.monotonic()
+            if now >= max(_last_line_at[0], t0) + LOG_INTERVAL_S:  # nothing came meanwhile
+                _print(f"{description}, {_duration(now - t0)} elapsed")
+
+    thread = threading.Thread(target=beat, name="reefcensus-heartbeat", daemon=True)
+    thread.start()
+    try:
+        yield
+    finally:
+        stop.set()
+        thread.join()
 
 
 class _Bar:

@@ -30,7 +30,7 @@ from rich.markup import escape
 
 from reefcensus.errors import ReefcensusError
 from reefcensus.fileio import atomic_path, write_text
-from reefcensus.progress import say
+from reefcensus.progress import heartbeat, say
 
 if TYPE_CHECKING:
     from reefcensus.pipeline.run import PipelineConfig
@@ -161,7 +161,7 @@ def run_stages(stages: list[Stage], ctx: Context, *, survey_fp: str, version: st
     state = ctx.out / ".state"
     state.mkdir(parents=True, exist_ok=True)
     fps: dict[str, str] = {}
-    for stage in stages:
+    for k, stage in enumerate(stages):
         record_path = state / f"{stage.name}.json"
         if not stage.enabled(ctx.config):  # a stage switched off leaves nothing behind
             _remove(ctx.out, stage, record_path)
@@ -203,8 +203,10 @@ def run_stages(stages: list[Stage], ctx: Context, *, survey_fp: str, version: st
             )
         say(f"\\[{stage.name}] ...", enabled=ctx.show_progress)
         t0 = time.perf_counter()
+        running = f"[{stage.name}] running (stage {k + 1} of {len(stages)})"
         try:
-            info = stage.run(ctx)
+            with heartbeat(running, enabled=ctx.show_progress):
+                info = stage.run(ctx)
         except ReefcensusError as exc:
             raise ReefcensusError(f"stage {stage.name}: {exc}") from exc
         info["seconds"] = time.perf_counter() - t0
