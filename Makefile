@@ -4,7 +4,7 @@ VENV   := .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 
-.PHONY: setup test demo bench lint clean
+.PHONY: setup test test-all demo bench lint clean
 
 setup: $(STAMP)
 
@@ -17,7 +17,12 @@ $(STAMP): pyproject.toml
 	sh tools/install-chromium.sh || echo "chromium could not be installed: the browser test will be skipped"
 	touch $(STAMP)
 
+# `make test` (what CI runs) leaves out the checks marked `long` (minutes each: the README's
+# long console blocks); `make test-all` runs everything
 test: setup
+	$(PY) -m pytest -q -m "not long"
+
+test-all: setup
 	$(PY) -m pytest -q
 
 demo: setup
