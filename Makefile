@@ -20,9 +20,11 @@ $(STAMP): pyproject.toml
 # `make test` (what CI runs) leaves out the checks marked `long` (minutes each: the README's
 # long console blocks); `make test-all` runs everything
 test: setup
+	@sh tools/install-postgis.sh || echo "PostGIS could not be installed: the PostGIS catalogue tests will be skipped"
 	$(PY) -m pytest -q -m "not long"
 
 test-all: setup
+	@sh tools/install-postgis.sh || echo "PostGIS could not be installed: the PostGIS catalogue tests will be skipped"
 	$(PY) -m pytest -q
 
 demo: setup
