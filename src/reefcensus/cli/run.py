@@ -41,13 +41,7 @@ def run_cmd(
         cfg.localise.scheduler = cfg.detections.scheduler = scheduler
     record = run_pipeline(survey, output, cfg, config_dir=cfg_dir)
     lines = [f"report: {output / 'report.html'}"]
-    for label, s in record["summary"].items():
-        interval = (
-            f" (95 % {s['abundance_low_95']}-{s['abundance_high_95']})"
-            if "abundance_low_95" in s
-            else ""
-        )
-        lines.append(f"{label}: {s['abundance']} individuals by {s['method']}{interval}")
+    lines += _abundance_lines(record, "")
     dens = record["stages"].get("quadrats", {}).get("density_mean", {})
     lines += [f"{k}: mean density {v:.3f} m^-2" for k, v in dens.items()]
     _emit(
@@ -166,15 +160,7 @@ def demo(
         *_survey_lines(result),
         "",
         f"reefcensus run {toml} -o {out_dir / 'run'}  (detector: {checkpoint})",
-        *(
-            f"  {label}: {s['abundance']} individuals by {s['method']}"
-            + (
-                f" (95 % {s['abundance_low_95']}-{s['abundance_high_95']})"
-                if "abundance_low_95" in s
-                else ""
-            )
-            for label, s in record["summary"].items()
-        ),
+        *_abundance_lines(record, "  "),
         *(
             [
                 f"  detector vs truth: mAP@0.5 {v['map50']:.3f} "
@@ -188,3 +174,20 @@ def demo(
         *(f"figure: {p}" for p in figures.values()),
     ]
     _emit(result, as_json, lines)
+
+
+def _abundance_lines(record: dict, indent: str) -> list[str]:
+    """One line per label: the count, its method and its 95 % interval (the abundance
+    posterior's, or the report's: the count corrected by the detector's measured rates, or a
+    Poisson interval; ``run.json``'s ``abundance`` says how each was made)."""
+    lines = []
+    for label, s in record["summary"].items():
+        a = record.get("abundance", {}).get(label, {})
+        if "abundance_low_95" in s:
+            interval = f" (95 % {s['abundance_low_95']}-{s['abundance_high_95']})"
+        elif a.get("low") is not None and a.get("high") is not None:
+            interval = f" (about {a['estimate']:.0f}, 95 % {a['low']:.0f}-{a['high']:.0f})"
+        else:
+            interval = ""
+        lines.append(f"{indent}{label}: {s['abundance']} individuals by {s['method']}{interval}")
+    return lines
