@@ -4,7 +4,7 @@ VENV   := .venv
 PY     := $(VENV)/bin/python
 STAMP  := $(VENV)/.installed
 
-.PHONY: setup test test-all demo bench lint clean
+.PHONY: setup test test-long test-all demo bench lint clean
 
 setup: $(STAMP)
 
@@ -17,11 +17,15 @@ $(STAMP): pyproject.toml
 	sh tools/install-chromium.sh || echo "chromium could not be installed: the browser test will be skipped"
 	touch $(STAMP)
 
-# `make test` (what CI runs) leaves out the checks marked `long` (minutes each: the README's
-# long console blocks); `make test-all` runs everything
+# `make test` leaves out the checks marked `long` (the README's long console blocks, about a
+# minute together); `make test-long` runs only those; `make test-all` runs everything.  CI runs
+# `make test` and then `make test-long`.
 test: setup
 	@sh tools/install-postgis.sh || echo "PostGIS could not be installed: the PostGIS catalogue tests will be skipped"
 	$(PY) -m pytest -q -m "not long"
+
+test-long: setup
+	$(PY) -m pytest -q -m long
 
 test-all: setup
 	@sh tools/install-postgis.sh || echo "PostGIS could not be installed: the PostGIS catalogue tests will be skipped"
