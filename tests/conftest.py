@@ -12,6 +12,18 @@ import pytest
 #: real files written by other software, shipped with the tests (sources: SOURCES.md there)
 REAL = Path(__file__).resolve().parent / "data" / "real"
 
+# format-valid WoRMS LSIDs for the tests only (not the real AphiaIDs of these species)
+TAXA = {
+    "urchin": {
+        "scientificName": "Centrostephanus rodgersii",
+        "scientificNameID": "urn:lsid:marinespecies.org:taxname:1000001",
+    },
+    "lobster": {
+        "scientificName": "Jasus edwardsii",
+        "scientificNameID": "urn:lsid:marinespecies.org:taxname:1000002",
+    },
+}
+
 
 @pytest.fixture(scope="session")
 def real_data() -> Path:

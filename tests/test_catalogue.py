@@ -18,20 +18,10 @@ import pandas as pd
 import pytest
 import shapely
 
+from conftest import TAXA  # shared by the export and catalogue tests
 from reefcensus.catalogue import Catalogue, CatalogueError
 from reefcensus.errors import InputError
 
-# format-valid WoRMS LSIDs for the tests only (not the real AphiaIDs of these species)
-TAXA = {
-    "urchin": {
-        "scientificName": "Centrostephanus rodgersii",
-        "scientificNameID": "urn:lsid:marinespecies.org:taxname:1000001",
-    },
-    "lobster": {
-        "scientificName": "Jasus edwardsii",
-        "scientificNameID": "urn:lsid:marinespecies.org:taxname:1000002",
-    },
-}
 #: (site, year, seed, urchin density m^-2): two sites, two years, three surveys
 SURVEYS = [("North Point", 2023, 1, 0.8), ("North Point", 2024, 2, 2.0), ("Kelp Bay", 2023, 3, 1.4)]
 

@@ -17,23 +17,13 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 import pytest
 
+from conftest import TAXA  # shared by the export and catalogue tests
 from reefcensus.formats import read_annotations
 from reefcensus.formats.coco import read_coco_images, write_coco
 from reefcensus.pipeline.run import PipelineConfig, run_pipeline
 from reefcensus.report.writers import write_parquet
 from reefcensus.survey import load_survey
 
-# format-valid WoRMS LSIDs for the tests only (not the real AphiaIDs of these species)
-TAXA = {
-    "urchin": {
-        "scientificName": "Centrostephanus rodgersii",
-        "scientificNameID": "urn:lsid:marinespecies.org:taxname:1000001",
-    },
-    "lobster": {
-        "scientificName": "Jasus edwardsii",
-        "scientificNameID": "urn:lsid:marinespecies.org:taxname:1000002",
-    },
-}
 NAV_ACCURACY_M = 0.25
 
 
