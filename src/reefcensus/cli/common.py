@@ -65,11 +65,6 @@ def _emit(result: dict[str, Any], as_json: bool, lines: list[str]) -> None:
             out.print(line, highlight=False, soft_wrap=True)
 
 
-def _note(message: str) -> None:
-    """A decision the user should know about (a fallback, a skip): one line on stderr."""
-    err.print(f"note: {escape(message)}", highlight=False, soft_wrap=True)
-
-
 @contextmanager
 def _about(*inputs: object) -> Iterator[None]:
     """Errors that pandas, numpy or a parser raise on the user's inputs (a missing column, a
