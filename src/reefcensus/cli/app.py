@@ -27,7 +27,12 @@ from reefcensus import __version__
 from reefcensus.cli.common import err_line
 from reefcensus.errors import ReefcensusError
 
-_debug = {"on": os.environ.get("REEFCENSUS_DEBUG", "") not in ("", "0")}
+
+def _debug_env() -> bool:
+    return os.environ.get("REEFCENSUS_DEBUG", "") not in ("", "0")
+
+
+_debug = {"on": _debug_env()}
 
 
 def expected_error(exc: BaseException) -> str | None:
@@ -114,4 +119,4 @@ def _main(
     ] = False,
 ) -> None:
     """reefcensus: benthic survey images to maps and counts."""
-    _debug["on"] = debug or os.environ.get("REEFCENSUS_DEBUG", "") not in ("", "0")
+    _debug["on"] = debug or _debug_env()
