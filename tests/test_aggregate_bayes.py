@@ -422,3 +422,37 @@ def test_map_alone_is_the_per_component_assignment_to_the_bit():
         link[succ[src] == dst].sum() + birth[real & ~has_pred].sum() + end[real & (succ < 0)].sum()
     )
     assert post.map_score == score
+
+
+def _one_detection_miss(img_t, boxes, p_detect, n_paths, sigma2=0.01, loc_sd=0.05):
+    """``after`` of one detection at (0, 0), t = 0, seen by images at ``img_t``."""
+    b = tuple(np.array(c, dtype=float) for c in zip(*boxes, strict=True))
+    none = np.zeros(0, dtype=np.int64)
+    _, after, _ = sampler.miss_terms(
+        np.zeros(1), np.zeros(1), np.zeros(1), np.array(img_t, dtype=float), b,
+        none, none, sigma2, loc_sd, 600.0, np.array([p_detect]), n_paths, 1, 0.01,
+    )  # fmt: skip
+    return float(after[0, 0])
+
+
+def test_miss_terms_are_the_exact_escape_probabilities():
+    """One image: ``P(missed) = 1 - P_D p``, p the walker's chance of being inside at that
+    time (a normal of variance σ² t + loc²); two images of the same ground a moment apart:
+    about ``1 - p + p (1 - P_D)^2``, where treating them as independent would give
+    ``(1 - P_D p)^2``.  Monte Carlo on 20,000 paths, within 4 standard errors."""
+    from scipy.special import ndtr
+
+    sigma2, loc_sd, pd_ = 0.01, 0.05, 0.8
+    t1, box = 30.0, (-0.2, -0.5, 0.9, 0.4)
+    s = np.sqrt(sigma2 * t1 + loc_sd**2)
+    p = (ndtr(box[2] / s) - ndtr(box[0] / s)) * (ndtr(box[3] / s) - ndtr(box[1] / s))
+    n_paths = 20_000
+    se = np.sqrt(p * (1 - p) / n_paths) * pd_ / (1 - pd_ * p)
+    got = _one_detection_miss([t1], [box], pd_, n_paths)
+    assert abs(got - np.log(1 - pd_ * p)) < 4 * se
+    # the same ground again 0.001 s later: nearly the same position, so nearly one chance
+    got2 = _one_detection_miss([t1, t1 + 1e-3], [box, box], pd_, n_paths)
+    joint = np.log(1 - p + p * (1 - pd_) ** 2)
+    se2 = np.sqrt(p * (1 - p) / n_paths) * (1 - (1 - pd_) ** 2) / np.exp(joint)
+    assert abs(got2 - joint) < 4 * se2 + 1e-3
+    assert abs(got2 - 2 * np.log(1 - pd_ * p)) > 10 * se2  # independence would be wrong

@@ -199,23 +199,24 @@ def map_sparse(
     pr, ps = row_of[members], row_of[members] + m  # a member's row, and its source's row
     lr, ld = row_of[src], row_of[dst]
     lm = m_of[src]
-    rows = np.concatenate([lr, pr, ps, pr, ld + lm, ps])
-    cols = np.concatenate([ld, pr + m, pr, pr, lr + lm, ps])
-    w = np.concatenate(
-        [
-            link,
-            end[members],
-            birth[members],
-            np.zeros(len(members)),
-            np.zeros(len(src)),
-            np.zeros(len(members)),
-        ]
-    )
-    sh = np.concatenate(
+    del row_of, m_of
+    # the entries, as int32 indices and costs built in place (10^6 detections have some
+    # 10^7 entries: every temporary is 80 MB)
+    idx = np.int32 if 2 * len(members) < 2**31 else np.int64
+    rows = np.concatenate([lr, pr, ps, pr, ld + lm, ps]).astype(idx)
+    cols = np.concatenate([ld, pr + m, pr, pr, lr + lm, ps]).astype(idx)
+    del lr, ld, lm, ps
+    cost = np.concatenate(
         [shift[comp[src]], shift[c_of], shift[c_of], shift[c_of], shift[comp[src]], shift[c_of]]
     )
+    k = len(src)
+    q = len(members)
+    cost[:k] -= link
+    cost[k : k + q] -= end[members]
+    cost[k + q : k + 2 * q] -= birth[members]
     size_all = 2 * len(members)
-    graph = csr_matrix((sh - w, (rows, cols)), shape=(size_all, size_all))
+    graph = csr_matrix((cost, (rows, cols)), shape=(size_all, size_all))
+    del rows, cols, cost
     match = _assign_blocks(graph, 2 * start, 2 * size[c_of[start]])
     cn = match[pr] - offset  # each member's column, local to its block
     linked = (cn < m) & (cn != local)
@@ -238,8 +239,8 @@ def _assign_blocks(graph: csr_matrix, block_start: np.ndarray, block_size: np.nd
 
     small = block_size <= DENSE_BLOCK_MAX
     match, ok = sampler.assign_blocks(
-        graph.indptr.astype(np.int64),
-        graph.indices.astype(np.int64),
+        graph.indptr,  # int32 or int64, as scipy made them: not copied
+        graph.indices,
         graph.data,
         block_start[small].astype(np.int64),
         block_size[small].astype(np.int64),

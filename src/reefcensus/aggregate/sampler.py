@@ -20,7 +20,7 @@ conjugate or griddy Gibbs draws of ``λ`` (Gamma) and ``P_D`` (Beta prior on the
 
 from __future__ import annotations
 
-from math import cos, erf, exp, log, pi, sin, sqrt
+from math import erf, exp, log, sqrt
 
 import numba as nb
 import numpy as np
@@ -49,17 +49,37 @@ def _mix(z):
     return z ^ (z >> np.uint64(31))
 
 
+def _normal_quantiles(size: int = 4096) -> np.ndarray:
+    """The standard normal's quantiles at ``k / size`` (the two ends clamped to the
+    ``1 / (2 size)`` quantiles), scaled so that the piecewise-linear quantile function they
+    define has unit variance: linear interpolation between them turns a uniform into a normal
+    (truncated at 3.8 sd, variance 1 exactly, mean 0 by symmetry)."""
+    from scipy.special import ndtri
+
+    u = np.clip(np.arange(size + 1) / size, 0.5 / size, 1.0 - 0.5 / size)
+    q = ndtri(u)
+    a, b = q[:-1], q[1:]
+    return q / np.sqrt(((a * a + a * b + b * b) / 3.0).mean())
+
+
+_NORMAL_Q = _normal_quantiles()
+
+
 @nb.njit(cache=True)
 def _normals(state):
-    """Two standard normals (Box-Muller) and the next state."""
+    """Two standard normals and the next state: one 64-bit draw, each half a 12-bit index
+    into :data:`_NORMAL_Q` and a 20-bit fraction between two of its quantiles (a quarter of
+    the time of Box-Muller's log, sqrt, cos and sin, which dominated the miss terms)."""
     state = state + np.uint64(0x9E3779B97F4A7C15)
-    a = _mix(state)
-    state = state + np.uint64(0x9E3779B97F4A7C15)
-    b = _mix(state)
-    u1 = (float(a >> np.uint64(11)) + 0.5) * (1.0 / 9007199254740992.0)
-    u2 = float(b >> np.uint64(11)) * (1.0 / 9007199254740992.0)
-    r = sqrt(-2.0 * log(u1))
-    return r * cos(2.0 * pi * u2), r * sin(2.0 * pi * u2), state
+    z = _mix(state)
+    h1 = z >> np.uint64(32)
+    h2 = z & np.uint64(0xFFFFFFFF)
+    i1 = int(h1 >> np.uint64(20))
+    i2 = int(h2 >> np.uint64(20))
+    f1 = float(h1 & np.uint64(0xFFFFF)) * (1.0 / 1048576.0)
+    f2 = float(h2 & np.uint64(0xFFFFF)) * (1.0 / 1048576.0)
+    q = _NORMAL_Q
+    return q[i1] + f1 * (q[i1 + 1] - q[i1]), q[i2] + f2 * (q[i2 + 1] - q[i2]), state
 
 
 @nb.njit(cache=True)
@@ -69,9 +89,25 @@ def _box_distance(px, py, box) -> float:
     return sqrt(dx * dx + dy * dy)
 
 
+#: the standard normal CDF tabulated on [-_PHI_Z, _PHI_Z] for :func:`_ndtr` (linear
+#: interpolation: 1.3e-7 at most, against scipy.special.ndtr)
+_PHI_Z = 8.5
+_PHI_STEP = 2 * _PHI_Z / 8192
+_PHI = 0.5 * (1.0 + np.array([erf(z / _SQRT2) for z in np.linspace(-_PHI_Z, _PHI_Z, 8193)]))
+
+
 @nb.njit(cache=True)
 def _ndtr(z: float) -> float:
-    return 0.5 * (1.0 + erf(z / _SQRT2))
+    """Φ(z) from :data:`_PHI` (a few times faster than ``erf``: the footprint scan calls it
+    four times for each image within reach of every detection and link)."""
+    u = (z + _PHI_Z) * (1.0 / _PHI_STEP)
+    if u <= 0.0:
+        return 0.0
+    if u >= 8192.0:
+        return 1.0
+    k = int(u)
+    f = u - k
+    return _PHI[k] + f * (_PHI[k + 1] - _PHI[k])
 
 
 @nb.njit(cache=True)
@@ -142,7 +178,6 @@ def _paths(
             ex = x1 + loc_sd * n1
             ey = y1 + loc_sd * n2
         else:  # the end's pair is not used: step the stream past it
-            state = state + gamma
             state = state + gamma
         c = 0
         for q in range(ns):
