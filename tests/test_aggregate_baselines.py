@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import importlib.util
 import sys
 
 import numpy as np
@@ -107,6 +108,8 @@ def test_metrics_of_the_true_partition():
     assert m["idf1"] == pytest.approx(1.0)
     assert m["mota"] == pytest.approx(1.0)
     assert m["ari"] == pytest.approx(1.0)
+    if importlib.util.find_spec("trackeval") is not None:
+        assert m["hota"] == m["deta"] == m["assa"] == pytest.approx(1.0)
 
 
 def test_metrics_of_one_wrong_merge():
@@ -136,6 +139,73 @@ def test_metrics_count_kept_false_positives_and_rejected_detections():
     assert m["ari"] == pytest.approx(0.0)
 
 
+# A and B seen in frames 0-3 (detections 0-3 and 4-7), a false positive (8) in frame 3.
+# The method: h0 = A0 A1, h1 = A2 A3 B0 (A split, and B0 joined to A's second half),
+# h2 = B1 B2 and the false positive; B3 rejected.
+AB = _truth([(i, float(i), 0) for i in range(4)] + [(4 + i, float(i), 1) for i in range(4)])
+AB = pd.concat([AB, _truth([(8, 3.0, -1)])], ignore_index=True)
+AB_METHOD = pd.DataFrame(
+    {"detection_id": [0, 1, 2, 3, 4, 5, 6, 8], "track_id": [0, 0, 1, 1, 1, 2, 2, 2]}
+)
+
+
+def test_hota_of_a_split_and_a_merge_by_hand():
+    pytest.importorskip("trackeval")
+    m = tracking_metrics(AB, AB_METHOD)
+    # detection: TP = the 7 real detections kept, FN = B3, FP = the false positive
+    deta = 7 / (7 + 1 + 1)
+    # association, per TP, TPA / (TPA + FNA + FPA) of its (truth, hypothesis) pair:
+    # (A, h0): 2 / (2 + 2 + 0), twice; (A, h1): 2 / (2 + 2 + 1), twice;
+    # (B, h1): 1 / (1 + 3 + 2), once; (B, h2): 2 / (2 + 2 + 1), twice
+    assa = (2 * (2 / 4) + 2 * (2 / 5) + 1 * (1 / 6) + 2 * (2 / 5)) / 7  # = 83 / 210
+    assert m["deta"] == pytest.approx(deta)
+    assert m["assa"] == pytest.approx(83 / 210) and assa == pytest.approx(83 / 210)
+    assert m["hota"] == pytest.approx(np.sqrt(deta * assa))
+    # IDF1: the best one-to-one pairing is A-h0 (or A-h1) and B-h2, 4 IDTP of 8 + 8 detections
+    assert m["idf1"] == pytest.approx(2 * 4 / 16)
+    assert m["idf1_trackeval"] == pytest.approx(2 * 4 / 16)
+
+
+@pytest.fixture(scope="module")
+def lobster_dbscan():
+    from reefcensus.aggregate import aggregate
+
+    det = simulate_point_process("lobster", seed=0).detections
+    return det, aggregate(det, "dbscan", eps_m=0.5, min_samples=2, keep_noise=False)
+
+
+def test_trackeval_and_motmetrics_agree_on_idf1(lobster_dbscan):
+    pytest.importorskip("trackeval")
+    det, result = lobster_dbscan
+    m = tracking_metrics(det, result.assignments)
+    assert 0.3 < m["idf1"] < 0.95  # a survey with switches, misses and kept false alarms
+    assert m["num_false_positives"] > 0 and m["num_misses"] > 0 and m["num_switches"] > 0
+    assert m["idf1_trackeval"] == pytest.approx(m["idf1"], abs=1e-12)
+    # DetA from the detections alone: real ones kept / (real ones + false alarms kept)
+    kept = det["detection_id"].isin(result.assignments["detection_id"].astype(np.int64))
+    real = det["individual_id"] >= 0
+    assert m["deta"] == pytest.approx((kept & real).sum() / (real.sum() + (kept & ~real).sum()))
+    assert 0 < m["assa"] < 1
+    assert m["hota"] == pytest.approx(np.sqrt(m["deta"] * m["assa"]))
+
+
+def test_perfect_association_has_hota_one(lobster_dbscan):
+    pytest.importorskip("trackeval")
+    det, _ = lobster_dbscan
+    truth = det.loc[det["individual_id"] >= 0, ["detection_id", "individual_id"]]
+    m = tracking_metrics(det, truth)
+    assert m["hota"] == m["deta"] == m["assa"] == pytest.approx(1.0)
+    assert m["idf1"] == m["idf1_trackeval"] == pytest.approx(1.0)
+
+
+def test_hota_is_nan_without_trackeval(monkeypatch):
+    for name in ("trackeval", "trackeval.metrics"):  # import trackeval... -> ImportError
+        monkeypatch.setitem(sys.modules, name, None)
+    m = tracking_metrics(AB, AB_METHOD)
+    assert all(np.isnan(m[k]) for k in ("hota", "deta", "assa", "idf1_trackeval"))
+    assert m["idf1"] == pytest.approx(0.5)  # motmetrics' part still there
+
+
 def test_compare_on_seeds_reports_truth_and_both_baselines():
     table = compare_on_seeds("fig5.12", [0])
     survey = simulate_point_process("fig5.12", seed=0)
@@ -144,6 +214,8 @@ def test_compare_on_seeds_reports_truth_and_both_baselines():
     assert table.loc[0, "truth_2plus"] == int((real.value_counts() >= 2).sum())
     for col in ("gmphd_distinct", "gmphd_card_final", "jpda_confirmed", "jpda_idf1", "jpda_s"):
         assert np.isfinite(table.loc[0, col])
+    if importlib.util.find_spec("trackeval") is not None:
+        assert 0 < table.loc[0, "jpda_hota"] <= 1
 
 
 def test_detection_without_a_footprint_is_an_input_error(clean):
@@ -164,3 +236,58 @@ def test_missing_extra_names_it(monkeypatch, clean):
     monkeypatch.setitem(sys.modules, "stonesoup", None)  # import stonesoup -> ImportError
     with pytest.raises(MissingDependencyError, match=r"reefcensus\[bench\]"):
         stonesoup_jpda(clean.detections, clean.footprints, **PARAMS)
+
+
+def test_calibration_carries_hota_to_the_summary_and_the_printed_table(tmp_path):
+    pytest.importorskip("trackeval")
+    from typer.testing import CliRunner
+
+    from reefcensus.aggregate import aggregate
+    from reefcensus.aggregate.experiments import (
+        CALIBRATION_BASE,
+        calibration,
+        calibration_summary,
+        nominal_model,
+    )
+    from reefcensus.aggregate.motion import RandomWalkModel
+    from reefcensus.cli import app
+
+    table = calibration(
+        seeds=(0,), presets=("fig5.12",), methods=("raw", "exact"), show_progress=False
+    )
+    exact = table.set_index("method").loc["exact (thesis score)"]
+    model = nominal_model("fig5.12")  # the exact row's model, as calibration builds it
+    det = simulate_point_process("fig5.12", seed=0, **CALIBRATION_BASE["fig5.12"]).detections
+    thesis = RandomWalkModel(
+        sigma2_m2_per_s=model.sigma2_m2_per_s,
+        footprint_area_m2=model.footprint_area_m2,
+        density_per_m2=model.density_per_m2,
+    )
+    direct = tracking_metrics(det, aggregate(det, "exact", model=thesis, k=1).assignments)
+    assert exact["hota"] == pytest.approx(direct["hota"])
+    summary = calibration_summary(table).set_index("method")
+    assert summary.loc["exact (thesis score)", "hota"] == pytest.approx(direct["hota"])
+    assert np.isnan(summary.loc["raw count", "hota"])  # the raw count has no partition
+
+    r = CliRunner().invoke(
+        app,
+        [
+            "experiment",
+            "calibration",
+            "--seeds",
+            "1",
+            "--presets",
+            "fig5.12",
+            "--methods",
+            "raw,exact",
+            "--output",
+            str(tmp_path / "cal"),
+        ],
+    )
+    assert r.exit_code == 0, r.output
+    lines = r.output.splitlines()
+    header = next(line for line in lines if "method" in line)
+    assert header.split()[-2:] == ["ari", "hota"]
+    row = next(line for line in lines if "exact (thesis score)" in line)
+    assert float(row.split()[-1]) == pytest.approx(direct["hota"], abs=5e-4)
+    assert max(len(line) for line in lines if "wrote" not in line) <= 140

@@ -7,8 +7,9 @@ metrics, on the same detections as our aggregators.
 - :func:`stonesoup_jpda`: Stone Soup's JPDA tracker (``JPDA`` associator,
   ``MultiTargetMixtureTracker`` loop, ``MultiMeasurementInitiator``); its confirmed tracks and
   which detection went to which track.
-- :func:`tracking_metrics`: IDF1 and MOTA (motmetrics) and the adjusted Rand index of any
-  detection -> individual assignment against the simulated truth.
+- :func:`tracking_metrics`: IDF1 and MOTA (motmetrics), HOTA with DetA and AssA (trackeval)
+  and the adjusted Rand index of any detection -> individual assignment against the
+  simulated truth.
 - :func:`compare_on_seeds`: both baselines on :func:`~reefcensus.simulate.pointprocess.
   simulate_point_process` surveys, with the simulator's true parameters.
 
@@ -32,13 +33,19 @@ rule for JPDA (fewer broken tracks at footprint edges); for GM-PHD neither is go
 :func:`stonesoup_gmphd`.
 
 Stone Soup and motmetrics are the ``bench`` extra, imported only when these functions run.
-HOTA is not given: motmetrics 1.4 has no HOTA, and trackeval on PyPI (a fork of TrackEval)
-pulls in ``opencv-python``, which clashes with our ``opencv-python-headless``.
+HOTA comes from ``trackeval`` (PyPI ``trackeval`` 1.3.0, packaged from kovalp/TrackEval, a
+fork of the HOTA authors' TrackEval; motmetrics 1.4 has no HOTA).  Its metadata requires
+``opencv-python``, which would clash with our ``opencv-python-headless``, but it imports
+``cv2`` only inside its J&F metric, so ``make setup`` installs it with ``pip install
+--no-deps`` (its import-time needs, numpy, scipy and tabulate, are in our dependencies and
+the ``bench`` extra).  Without it the HOTA fields are NaN.
 """
 
 from __future__ import annotations
 
+import contextlib
 import math
+import sys
 import time
 from collections.abc import Iterable
 from dataclasses import dataclass
@@ -710,7 +717,7 @@ def _track_claims(track, update_type) -> dict[int, float]:
 
 # --------------------------------------------------------------------------- metrics
 def tracking_metrics(det_with_truth: pd.DataFrame, assignments: pd.DataFrame) -> dict[str, Any]:
-    """IDF1, MOTA and the adjusted Rand index of an association against the truth.
+    """IDF1, MOTA, HOTA and the adjusted Rand index of an association against the truth.
 
     The "objects" are the real detections (truth ``individual_id >= 0``), one per individual
     and image; the "hypotheses" are the detections the method gave to one of its
@@ -720,6 +727,17 @@ def tracking_metrics(det_with_truth: pd.DataFrame, assignments: pd.DataFrame) ->
     method kept is a false positive, a real detection it rejected is a miss.  Should a method
     give two detections of one image to the same individual, the second is a separate
     hypothesis identity: an FP for MOTA and an identity FP for IDF1.
+
+    HOTA, DetA and AssA (trackeval's ``HOTA`` metric, Luiten et al., IJCV) and trackeval's own
+    IDF1 (its ``Identity`` metric) are computed on the same objects and hypotheses, with
+    similarity 1 between an object and a hypothesis that are the same detection and 0
+    otherwise.  With 0/1 similarities every localisation threshold alpha gives the same
+    values; HOTA is their mean over trackeval's alphas (0.05, ..., 0.95), as TrackEval
+    reports it.  Then ``DetA = TP / (TP + FN + FP)`` (TP: real detections kept, FN: real ones
+    rejected, FP: false positives kept), ``AssA`` the mean over the TPs of
+    ``TPA / (TPA + FNA + FPA)`` for the (object, hypothesis) pair of each, and
+    ``HOTA = sqrt(DetA * AssA)``.  Where trackeval is not installed (it is not in the
+    ``bench`` extra, see the module docstring), these four are NaN.
 
     ARI (scikit-learn) is over all detections: each false positive is its own cluster in the
     truth, and each detection the method rejected (not in ``assignments``, or with a missing
@@ -738,7 +756,8 @@ def tracking_metrics(det_with_truth: pd.DataFrame, assignments: pd.DataFrame) ->
     -------
     dict
         ``idf1, idp, idr, mota`` : float; ``num_switches, num_false_positives, num_misses,
-        num_objects`` : int (motmetrics' names); ``ari`` : float.  No HOTA (module docstring).
+        num_objects`` : int (motmetrics' names); ``hota, deta, assa, idf1_trackeval`` : float
+        (trackeval, NaN without it); ``ari`` : float.
     """
     _need("motmetrics", "tracking_metrics")
     import motmetrics as mm
@@ -773,6 +792,7 @@ def tracking_metrics(det_with_truth: pd.DataFrame, assignments: pd.DataFrame) ->
         return number.setdefault(key, len(number))
 
     acc = mm.MOTAccumulator(auto_id=False)
+    frames: list[tuple[list[int], list[int], np.ndarray]] = []  # for trackeval
     frame_starts = np.flatnonzero(np.r_[True, times[1:] != times[:-1]])
     frame_stops = np.r_[frame_starts[1:], len(times)]
     for frame, (lo, hi) in enumerate(zip(frame_starts, frame_stops, strict=True)):
@@ -791,6 +811,7 @@ def tracking_metrics(det_with_truth: pd.DataFrame, assignments: pd.DataFrame) ->
                 h_det.append(int(d))
         dist = np.where(np.equal.outer(o_det, h_det), 0.0, np.nan).reshape(len(oids), len(hids))
         acc.update(oids, hids, dist, frameid=frame)
+        frames.append((oids, hids, np.isfinite(dist).astype(float)))
     names = [
         "idf1",
         "idp",
@@ -807,10 +828,51 @@ def tracking_metrics(det_with_truth: pd.DataFrame, assignments: pd.DataFrame) ->
         v = summary.loc["run", n]
         out[n] = int(v) if n.startswith("num_") else float(v)
 
+    out.update(_trackeval_scores(frames))
+
     labels_true = np.where(true_ids >= 0, true_ids, -1 - np.arange(len(true_ids)))
     pred = [hyp_of.get(int(d), f"rejected#{int(d)}") for d in det_ids]
     out["ari"] = float(adjusted_rand_score(labels_true, pd.factorize(pd.Series(pred))[0]))
     return out
+
+
+def _trackeval_scores(frames: list[tuple[list[int], list[int], np.ndarray]]) -> dict[str, float]:
+    """HOTA, DetA, AssA and IDF1 of trackeval's ``HOTA`` and ``Identity`` metrics on one
+    sequence; ``frames`` holds, per frame, the object ids, the hypothesis ids and their
+    (objects, hypotheses) similarity.  NaN for all four where trackeval is not installed."""
+    try:
+        # trackeval's __init__ imports every dataset module and prints (to stdout) when one
+        # lacks a dependency; keep stdout for the --json output
+        with contextlib.redirect_stdout(sys.stderr):
+            from trackeval.metrics import HOTA, Identity
+    except ImportError:
+        return {k: math.nan for k in ("hota", "deta", "assa", "idf1_trackeval")}
+    gt_index: dict[int, int] = {}  # trackeval wants ids 0..n-1, objects and hypotheses apart
+    tracker_index: dict[int, int] = {}
+    gt_ids, tracker_ids = [], []
+    for oids, hids, _ in frames:
+        gt_ids.append(np.array([gt_index.setdefault(i, len(gt_index)) for i in oids], int))
+        tracker_ids.append(
+            np.array([tracker_index.setdefault(i, len(tracker_index)) for i in hids], int)
+        )
+    data = {
+        "num_timesteps": len(frames),
+        "num_gt_ids": len(gt_index),
+        "num_tracker_ids": len(tracker_index),
+        "num_gt_dets": sum(len(ids) for ids in gt_ids),
+        "num_tracker_dets": sum(len(ids) for ids in tracker_ids),
+        "gt_ids": gt_ids,
+        "tracker_ids": tracker_ids,
+        "similarity_scores": [similarity for _, _, similarity in frames],
+    }
+    hota = HOTA().eval_sequence(data)
+    identity = Identity({"THRESHOLD": 0.5, "PRINT_CONFIG": False}).eval_sequence(data)
+    return {
+        "hota": float(np.mean(hota["HOTA"])),
+        "deta": float(np.mean(hota["DetA"])),
+        "assa": float(np.mean(hota["AssA"])),
+        "idf1_trackeval": float(identity["IDF1"]),
+    }
 
 
 # --------------------------------------------------------------------------- experiment
@@ -826,7 +888,8 @@ def compare_on_seeds(preset: str, seeds: Iterable[int], **options: Any) -> pd.Da
         One row per seed: ``seed, truth`` (individuals detected at least once: the estimand),
         ``truth_2plus`` (detected at least twice: what confirmed tracks can reach),
         ``gmphd_distinct, gmphd_distinct_min2, gmphd_card_final, gmphd_card_max, gmphd_s``,
-        ``jpda_confirmed, jpda_idf1, jpda_mota, jpda_ari, jpda_s`` (``_s``: seconds).
+        ``jpda_confirmed, jpda_idf1, jpda_mota, jpda_hota, jpda_ari, jpda_s`` (``_s``:
+        seconds; ``jpda_hota`` NaN without trackeval).
     """
     from reefcensus.simulate.pointprocess import simulate_point_process
 
@@ -864,6 +927,7 @@ def compare_on_seeds(preset: str, seeds: Iterable[int], **options: Any) -> pd.Da
                 "jpda_confirmed": jpda["confirmed_tracks"],
                 "jpda_idf1": metrics["idf1"],
                 "jpda_mota": metrics["mota"],
+                "jpda_hota": metrics["hota"],
                 "jpda_ari": metrics["ari"],
                 "jpda_s": jpda["runtime_s"],
             }

@@ -443,15 +443,21 @@ def calibration(
 
 def partition_metrics(det: pd.DataFrame, assignments: pd.DataFrame) -> dict[str, float]:
     """ARI of the method's partition of the detections against the truth (each false
-    positive, and each detection the method dropped, a cluster of its own), and IDF1 and
-    MOTA (motmetrics) where the ``bench`` extra is installed."""
+    positive, and each detection the method dropped, a cluster of its own), IDF1 and MOTA
+    (motmetrics) where the ``bench`` extra is installed, and HOTA (trackeval; NaN without
+    it), see :func:`~reefcensus.aggregate.baselines.tracking_metrics`."""
     from sklearn.metrics import adjusted_rand_score
 
     try:
         from reefcensus.aggregate.baselines import tracking_metrics
 
         m = tracking_metrics(det, assignments)
-        return {"ari": float(m["ari"]), "idf1": float(m["idf1"]), "mota": float(m["mota"])}
+        return {
+            "ari": float(m["ari"]),
+            "idf1": float(m["idf1"]),
+            "mota": float(m["mota"]),
+            "hota": float(m["hota"]),
+        }
     except (ImportError, ReefcensusError):  # without motmetrics: ARI alone
         pass
 
@@ -474,7 +480,8 @@ def _coverage(covers: pd.Series) -> float:
 
 
 def calibration_summary(table: pd.DataFrame) -> pd.DataFrame:
-    """Bias, RMSE, coverage and mean width of the 95 % interval per method and setting."""
+    """Bias, RMSE, coverage and mean width of the 95 % interval per method and setting, and
+    the mean ARI, IDF1 and HOTA of the methods that partition the detections."""
     keys = ["preset", "p_detect", "false_alarms_per_image", "density_factor", "sigma2_factor"]
     g = table.groupby([*keys, "method"], sort=False)
     out = g.agg(
@@ -486,6 +493,7 @@ def calibration_summary(table: pd.DataFrame) -> pd.DataFrame:
         mean_width=("high_95", "mean"),
         ari=("ari", "mean") if "ari" in table else ("error", lambda e: np.nan),
         idf1=("idf1", "mean") if "idf1" in table else ("error", lambda e: np.nan),
+        hota=("hota", "mean") if "hota" in table else ("error", lambda e: np.nan),
     ).reset_index()
     out["mean_width"] = out["mean_width"] - g["low_95"].mean().to_numpy()
     out["bias_pct"] = 100 * out["bias"] / out["truth"]

@@ -144,8 +144,18 @@ def experiment_calibration(
             "coverage",
             "mean_width",
             "ari",
+            "hota",
         ]
-    ]
+    ].rename(  # short headers keep the printed table narrow; the CSV and JSON keep the names
+        columns={
+            "p_detect": "P_D",
+            "false_alarms_per_image": "fa/image",
+            "density_factor": "density x",
+            "sigma2_factor": "sigma2 x",
+            "bias_pct": "bias %",
+            "mean_width": "width",
+        }
+    )
     _emit(
         result,
         as_json,
