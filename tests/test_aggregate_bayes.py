@@ -241,6 +241,28 @@ def test_bayes_parameters_can_be_fixed():
     assert lab["false_alarms_per_image_mean"] == pytest.approx(0.02)
 
 
+def test_bayes_priors_of_single_labels():
+    """Two labels of one survey (its detections split in two): ``label_priors`` fixes P_D
+    and false alarms for one of them; the other keeps the shared priors and learns them."""
+    sim = simulate_point_process("lobster", seed=1)
+    det = sim.detections.assign(label=np.where(sim.detections["x"] < 15, "west", "east"))
+    r = aggregate(
+        det,
+        "bayes",
+        footprints=sim.footprints,
+        priors=Priors(),
+        label_priors={"west": Priors(p_detect=0.5, false_alarms_per_image=0.01)},
+        sweeps=300,
+        burn_in=100,
+    )
+    west, east = r.meta["labels"]["west"], r.meta["labels"]["east"]
+    assert west["p_detect_95"] == [pytest.approx(0.5, abs=0.011)] * 2
+    assert west["false_alarms_per_image_mean"] == pytest.approx(0.01)
+    assert west["priors"]["p_detect_fixed"] == 0.5
+    assert east["priors"] == r.meta["priors"] and east["priors"]["p_detect_fixed"] is None
+    assert east["p_detect_95"][1] - east["p_detect_95"][0] > 0.05  # learnt: an interval
+
+
 def test_bayes_needs_footprints():
     sim = simulate_point_process("lobster", seed=1)
     with pytest.raises(ReefcensusError, match="footprints"):

@@ -248,13 +248,11 @@ def test_pipeline_p_detect_prior_from_the_mosaic_urchins(world, tmp_path):
     into the raw images (occlusion on the survey's mesh), are the raw images' true urchins
     (those away from the border); a detector that finds all of them gets every view
     detected, one that finds none gets none."""
+    from reefcensus.aggregate.evidence import p_detect_prior_from_stationary
     from reefcensus.localise.survey import localise
-    from reefcensus.pipeline.aggregation import p_detect_from_stationary
-    from reefcensus.pipeline.run import AggregateSection
     from reefcensus.survey import load_survey, read_annotations
 
     survey = load_survey(world["outputs"]["survey"])
-    ac = AggregateSection(p_detect_prior="from-stationary", stationary_match_px=20.0)
     cams = (
         survey.cameras
         if isinstance(survey.cameras, dict)
@@ -265,8 +263,8 @@ def test_pipeline_p_detect_prior_from_the_mosaic_urchins(world, tmp_path):
         path, _, _ = _thinned_detections(world, tmp_path, keep)
         det = read_annotations(path).table
         det["detection_id"] = np.arange(len(det))
-        prior = p_detect_from_stationary(
-            localise(det, survey), survey, ac, tmp_path, convention="zyx-body"
+        prior = p_detect_prior_from_stationary(
+            localise(det, survey), survey, label="urchin", max_px=20.0, convention="zyx-body"
         )
         found[keep] = prior.evidence
     truth = read_annotations(Path(world["outputs"]["survey"]).parent / "truth" / "boxes_coco.json")
@@ -293,9 +291,9 @@ def test_pipeline_false_alarm_prior_from_an_annotation_file(tmp_path):
     """Verdicts on 60 lobster detections (57 true, 3 false): 5 % of the survey's 400
     lobster detections in 1,000 images are false alarms, 0.02 per image; a label without
     verdicts is a clear error naming the file."""
+    from reefcensus.aggregate.evidence import false_alarm_prior_from_annotations
     from reefcensus.annotate.store import AnnotationStore
     from reefcensus.errors import ReefcensusError
-    from reefcensus.pipeline.aggregation import false_alarms_from_verdicts
 
     store = AnnotationStore(tmp_path / "v.json", {"img1": (640, 480)}, ["lobster"])
     for i in range(60):
@@ -303,11 +301,13 @@ def test_pipeline_false_alarm_prior_from_an_annotation_file(tmp_path):
             {"image_id": "img1", "label": "lobster", "u": float(i), "v": 5.0, "detection_id": i}
         )
         store.update(a["id"], {"verdict": "false" if i < 3 else "true"})
-    prior = false_alarms_from_verdicts(tmp_path / "v.json", "lobster", detections=400, images=1000)
+    prior = false_alarm_prior_from_annotations(
+        tmp_path / "v.json", "lobster", detections=400, images=1000
+    )
     assert prior.evidence["verified_false"] == 3 and prior.evidence["verified_true"] == 57
     assert prior.mean == pytest.approx((4 / 62) * 0.4)  # Beta(1 + 57, 1 + 3): 1 - precision
     with pytest.raises(ReefcensusError, match=r"v\.json.*urchin"):
-        false_alarms_from_verdicts(tmp_path / "v.json", "urchin", detections=10, images=10)
+        false_alarm_prior_from_annotations(tmp_path / "v.json", "urchin", detections=10, images=10)
 
 
 def test_calibration_with_a_p_detect_prior_from_urchins_learns_p_detect_closer_to_truth():

@@ -22,6 +22,7 @@ its detections are real.  ``P_D`` or ``λ`` may be fixed instead of learnt.
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass, replace
 from typing import Any
 
@@ -555,12 +556,22 @@ def label_posterior(
     )
 
 
+def _priors_record(priors: Priors) -> dict[str, Any]:
+    return {
+        "p_detect_beta": list(priors.p_detect_beta),
+        "false_alarms_gamma": list(priors.false_alarms_gamma),
+        "p_detect_fixed": priors.p_detect,
+        "false_alarms_fixed": priors.false_alarms_per_image,
+    }
+
+
 def aggregate_bayes(
     localised: pd.DataFrame,
     *,
     model: RandomWalkModel | None = None,
     footprints: pd.DataFrame | None = None,
     priors: Priors | None = None,
+    label_priors: Mapping[str, Priors] | None = None,
     sweeps: int | None = None,
     burn_in: int | None = None,
     horizon_s: float = 600.0,
@@ -578,7 +589,11 @@ def aggregate_bayes(
 
     ``posterior=False`` (for very large surveys): P_D and false alarms are learnt by the chain
     on the first ``learn_max`` detections (in time) only, and the whole survey gets the MAP
-    association at those values, without an interval."""
+    association at those values, without an interval.
+
+    ``label_priors``: the priors of single labels, in place of ``priors`` for them (e.g. a
+    false-alarm prior from each label's verified detections); each label's summary in
+    ``meta["labels"]`` records the priors it was given."""
     from reefcensus.aggregate import sampler
     from reefcensus.aggregate.posterior import convolve, summarise
     from reefcensus.aggregate.result import (
@@ -607,9 +622,10 @@ def aggregate_bayes(
     alarms: list[pd.DataFrame] = []
     for i, (label, idx) in enumerate(_by_label(df)):
         sub = df.iloc[idx].reset_index(drop=True)
-        label_priors = priors
+        given = (label_priors or {}).get(label, priors)
+        used = given
         label_model = model
-        fixed = priors.p_detect is not None and priors.false_alarms_per_image is not None
+        fixed = given.p_detect is not None and given.false_alarms_per_image is not None
         if not posterior and not fixed:
             first = sub.iloc[:learn_max]
             t_end = float(first["timestamp"].max()) + horizon_s
@@ -617,13 +633,13 @@ def aggregate_bayes(
                 first,
                 footprints[footprints["timestamp"] <= t_end],
                 model=model,
-                priors=priors,
+                priors=given,
                 horizon_s=horizon_s,
                 seed=seed + i,
                 label=label,
             )
-            label_priors = replace(
-                priors,
+            used = replace(
+                given,
                 p_detect=float(learnt.p_detect_samples.mean()),
                 false_alarms_per_image=float(learnt.false_alarm_samples.mean()),
             )
@@ -632,7 +648,7 @@ def aggregate_bayes(
             sub,
             footprints,
             model=label_model,
-            priors=label_priors,
+            priors=used,
             sweeps=sweeps,
             burn_in=burn_in,
             horizon_s=horizon_s,
@@ -662,6 +678,7 @@ def aggregate_bayes(
                 )
             )
         summary = post.summary()
+        summary["priors"] = _priors_record(given)
         labels[label] = summary
         pmfs.append(post.pmf())
         hyp = pd.DataFrame(
@@ -681,12 +698,7 @@ def aggregate_bayes(
             "sigma2_m2_per_s": model.sigma2_m2_per_s,
             "density_per_m2": model.density_per_m2,
             "localisation_sd_m": model.localisation_sd_m,
-            "priors": {
-                "p_detect_beta": list(priors.p_detect_beta),
-                "false_alarms_gamma": list(priors.false_alarms_gamma),
-                "p_detect_fixed": priors.p_detect,
-                "false_alarms_fixed": priors.false_alarms_per_image,
-            },
+            "priors": _priors_record(priors),
             "sweeps": sampler_settings(len(df), sweeps, burn_in, n_paths)[0],
             "seed": seed,
         },

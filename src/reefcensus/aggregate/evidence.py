@@ -19,16 +19,23 @@
   distribution is matched (mean and variance) by a Gamma.
 
 Each function returns a :class:`DerivedPrior`: the prior's parameters and the evidence behind
-them, as the pipeline records it in ``run.json``.
+them, as the pipeline records it in ``run.json``.  :func:`p_detect_prior_from_stationary` and
+:func:`false_alarm_prior_from_annotations` go from a survey's tables and files to those
+priors; the pipeline (``[aggregate]``) and ``reefcensus aggregate`` both call them.
 """
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass, field
-from typing import Any
+from os import PathLike
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from numpy.typing import ArrayLike
+
+if TYPE_CHECKING:
+    import pandas as pd
 
 
 @dataclass(frozen=True)
@@ -48,6 +55,18 @@ class DerivedPrior:
         dist = stats.beta(a, b) if self.kind == "beta" else stats.gamma(a, scale=1.0 / b)
         lo, hi = dist.ppf([(1 - level) / 2, (1 + level) / 2])
         return float(lo), float(hi)
+
+    def record(self, source: str) -> dict[str, Any]:
+        """The prior as ``run.json`` and ``--json`` record it: ``from`` (``source``), its
+        parameters under ``beta`` or ``gamma``, ``mean``, ``interval_95`` and the evidence."""
+        lo, hi = self.interval()
+        return {
+            "from": source,
+            self.kind: list(self.params),
+            "mean": self.mean,
+            "interval_95": [lo, hi],
+            **self.evidence,
+        }
 
 
 def intra_class_correlation(trials: np.ndarray, successes: np.ndarray) -> float:
@@ -152,4 +171,169 @@ def false_alarm_prior_from_verdicts(
             "detections": int(detections),
             "images": int(images),
         },
+    )
+
+
+def _image_points(rows: pd.DataFrame, path: str | PathLike[str] | None) -> pd.DataFrame:
+    """``image_id, u, v`` of raw-image detections: ``u, v`` where given, else the box centre
+    (a run's ``detections_rejected.csv`` keeps the boxes only)."""
+    from reefcensus.errors import InputError
+
+    box = ["xmin", "ymin", "xmax", "ymax"]
+    has_box = set(box) <= set(rows.columns)
+    if "image_id" not in rows or not ({"u", "v"} <= set(rows.columns) or has_box):
+        raise InputError(
+            path,
+            "raw-image detections without image_id and a pixel",
+            expected="image_id with u, v or xmin, ymin, xmax, ymax",
+        )
+    out = rows.reindex(columns=["image_id", "u", "v"]).astype({"u": float, "v": float})
+    if has_box:
+        centre_u = (rows["xmin"].astype(float) + rows["xmax"].astype(float)) / 2
+        centre_v = (rows["ymin"].astype(float) + rows["ymax"].astype(float)) / 2
+        out["u"] = out["u"].fillna(centre_u)
+        out["v"] = out["v"].fillna(centre_v)
+    return out
+
+
+def p_detect_prior_from_stationary(
+    detections: pd.DataFrame | Sequence[pd.DataFrame],
+    survey: Any,
+    *,
+    label: str = "urchin",
+    max_px: float = 20.0,
+    weight: float = 1.0,
+    convention: str = "zyx-body",
+    path: str | PathLike[str] | None = None,
+    field: str | None = None,
+) -> DerivedPrior:
+    """The Beta prior of P_D from the stationary targets of ``label`` in ``detections`` (one
+    table or several, e.g. the localised table and the detections set aside).
+
+    The targets are the label's mosaic detections placed on the reef (``source`` "mosaic",
+    ``status`` "hit"; ``x, y, z``), the trials' outcomes its raw-image detections (``source``
+    "image", or no ``source`` column; ``image_id, u, v``, or the box centre where no ``u, v``
+    is given).  Each target is reprojected into
+    every raw image of ``survey`` that saw it (occlusion tested on the survey's mesh when it
+    has one; views within ``max_px`` of the border left out) and matched to the label's
+    raw-image detections within ``max_px`` pixels
+    (:func:`reefcensus.localise.views.stationary_view_counts`); the view counts give the prior
+    (:func:`p_detect_prior_from_views`, ``weight``).  Rows of other labels are ignored.
+
+    ``convention``: the attitude convention the detections were localised with.  ``path`` and
+    ``field`` (the table, the setting that asked for this prior) are named in the errors:
+    an :class:`~reefcensus.errors.InputError` when no target is in the mosaic or no image saw
+    any.  The evidence records ``label``, ``mosaic_targets`` (all, seen or not) and
+    ``raw_detections`` beside the view counts.
+    """
+    import pandas as pd
+
+    from reefcensus.errors import InputError
+    from reefcensus.localise.raycast import make_raycaster
+    from reefcensus.localise.views import stationary_view_counts
+
+    tables = [detections] if isinstance(detections, pd.DataFrame) else list(detections)
+    found: dict[str, list[pd.DataFrame]] = {"targets": [], "raw": []}
+    for table in tables:
+
+        def column(name: str, default: str, table: pd.DataFrame = table) -> pd.Series:
+            if name in table:
+                return table[name].astype(str)
+            return pd.Series(default, index=table.index)
+
+        source = column("source", "image")
+        is_label = column("label", "") == label
+        rows = {
+            "targets": is_label & (source == "mosaic") & (column("status", "") == "hit"),
+            "raw": is_label & (source == "image"),
+        }
+        if rows["targets"].any():
+            missing = [c for c in ("x", "y", "z") if c not in table]
+            if missing:
+                raise InputError(path, f"no column {missing[0]!r}", expected="x, y, z")
+            found["targets"].append(table.loc[rows["targets"], ["x", "y", "z"]])
+        if rows["raw"].any():
+            found["raw"].append(_image_points(table.loc[rows["raw"]], path))
+    targets = (
+        pd.concat(found["targets"], ignore_index=True)
+        if found["targets"]
+        else pd.DataFrame(columns=["x", "y", "z"], dtype=float)
+    )
+    raw = (
+        pd.concat(found["raw"], ignore_index=True)
+        if found["raw"]
+        else pd.DataFrame(columns=["image_id", "u", "v"])
+    )
+    if targets.empty:
+        raise InputError(
+            path,
+            f"no {label!r} was found in the mosaic, so P_D cannot be learnt from it",
+            field=field,
+            expected=f"{label!r} detections of source 'mosaic' with status 'hit' and x, y, z",
+        )
+    cams = survey.cameras
+    cams = cams if isinstance(cams, dict) else {c.camera_id: c for c in cams}
+    rc = make_raycaster(survey.mesh) if survey.mesh_path is not None else None
+    counts = stationary_view_counts(
+        targets[["x", "y", "z"]].to_numpy(float),
+        raw,
+        survey.images,
+        cams,
+        raycaster=rc,
+        convention=convention,
+        max_px=max_px,
+    )
+    if counts["views"].sum() == 0:
+        raise InputError(
+            path,
+            f"no raw image of the survey saw any of the {len(targets)} {label!r} of the mosaic",
+            field=field,
+        )
+    prior = p_detect_prior_from_views(counts["views"], counts["detected"], weight=weight)
+    prior.evidence.update(
+        {
+            "label": label,
+            "mosaic_targets": len(targets),
+            "raw_detections": len(raw),
+        }
+    )
+    return prior
+
+
+def false_alarm_prior_from_annotations(
+    path: str | PathLike[str],
+    label: str,
+    *,
+    detections: int,
+    images: int,
+    field: str | None = None,
+) -> DerivedPrior:
+    """The Gamma prior of ``label``'s false alarms per image from the verdicts in the
+    annotation file ``path`` (``reefcensus annotate --mode verify``; read by
+    :func:`reefcensus.annotate.store.verdict_counts`): :func:`false_alarm_prior_from_verdicts`
+    for the survey's ``detections`` of the label in ``images`` images.  An unreadable file or
+    a label without a true or false verdict is an :class:`~reefcensus.errors.InputError`
+    naming the file (and ``field``, the setting that named it)."""
+    from pathlib import Path
+
+    from reefcensus.annotate.store import verdict_counts
+    from reefcensus.errors import InputError
+
+    path = Path(path)
+    if path.is_dir():
+        raise InputError(path, "is a folder", field=field, expected="an annotation file (JSON)")
+    try:
+        counts = verdict_counts(path).set_index("label")
+    except ValueError as exc:
+        raise InputError(path, str(exc).removeprefix(f"{path}: "), field=field) from None
+    if label not in counts.index or counts.loc[label, ["true", "false"]].sum() == 0:
+        raise InputError(
+            path,
+            f"no verdict (true or false) on a {label!r} detection",
+            field=field,
+            expected=f"verified {label!r} detections (reefcensus annotate, verify mode)",
+        )
+    row = counts.loc[label]
+    return false_alarm_prior_from_verdicts(
+        int(row["true"]), int(row["false"]), detections=detections, images=images
     )

@@ -8,91 +8,16 @@ from typing import Any
 import pandas as pd
 
 
-def p_detect_from_stationary(loc: pd.DataFrame, survey, ac, out: Path, *, convention: str):
-    """The Beta prior of P_D from the stationary targets (``ac.stationary_label``): their
-    mosaic positions (``loc`` rows of source ``mosaic``) reprojected into every raw image
-    that saw them (occlusion tested on the survey's mesh), matched to that label's raw-image
-    detections: those the detections stage set aside (``detections_rejected.csv``: the
-    label is counted in the mosaic) and any in ``loc``."""
-    from reefcensus.aggregate.evidence import p_detect_prior_from_views
-    from reefcensus.errors import InputError
-    from reefcensus.localise.raycast import make_raycaster
-    from reefcensus.localise.views import stationary_view_counts
-
-    label = ac.stationary_label
-    source = loc["source"] if "source" in loc else pd.Series("image", index=loc.index)
-    is_label = loc["label"].astype(str) == label
-    targets = loc[is_label & (source == "mosaic") & (loc["status"] == "hit")]
-    raw = [loc.loc[is_label & (source == "image"), ["image_id", "u", "v"]]]
-    set_aside = out / "detections_rejected.csv"
-    if set_aside.exists():
-        rej = pd.read_csv(set_aside)
-        if {"label", "source", "image_id", "u", "v"} <= set(rej.columns):
-            keep = (rej["label"].astype(str) == label) & (rej["source"] == "image")
-            raw.append(rej.loc[keep, ["image_id", "u", "v"]])
-    where = 'p_detect_prior = "from-stationary"'
-    if targets.empty:
-        raise InputError(
-            None,
-            f"no {label!r} was found in the mosaic, so P_D cannot be learnt from it",
-            field=f"aggregate.{where}",
-            expected=f"mosaic detections of stationary_label = {label!r}",
-        )
-    cams = survey.cameras
-    cams = cams if isinstance(cams, dict) else {c.camera_id: c for c in cams}
-    rc = make_raycaster(survey.mesh) if survey.mesh_path is not None else None
-    counts = stationary_view_counts(
-        targets[["x", "y", "z"]].to_numpy(float),
-        pd.concat(raw, ignore_index=True),
-        survey.images,
-        cams,
-        raycaster=rc,
-        convention=convention,
-        max_px=ac.stationary_match_px,
-    )
-    if counts["views"].sum() == 0:
-        raise InputError(
-            None,
-            f"no raw image saw any of the {len(targets)} {label!r} of the mosaic",
-            field=f"aggregate.{where}",
-        )
-    return p_detect_prior_from_views(
-        counts["views"], counts["detected"], weight=ac.stationary_weight
-    )
-
-
-def false_alarms_from_verdicts(path: Path, label: str, *, detections: int, images: int):
-    """The Gamma prior of a label's false alarms per image from the verdicts in ``path``."""
-    from reefcensus.aggregate.evidence import false_alarm_prior_from_verdicts
-    from reefcensus.annotate.store import verdict_counts
-    from reefcensus.errors import InputError
-
-    try:
-        counts = verdict_counts(path).set_index("label")
-    except ValueError as exc:
-        raise InputError(path, str(exc).removeprefix(f"{path}: ")) from None
-    if label not in counts.index or counts.loc[label, ["true", "false"]].sum() == 0:
-        raise InputError(
-            path,
-            f"no verdict (true or false) on a {label!r} detection",
-            field="aggregate.verdicts",
-            expected=f"verified {label!r} detections (reefcensus annotate, verify mode)",
-        )
-    row = counts.loc[label]
-    return false_alarm_prior_from_verdicts(
-        int(row["true"]), int(row["false"]), detections=detections, images=images
-    )
-
-
-def _prior_record(source: str, prior) -> dict[str, Any]:
-    lo, hi = prior.interval()
-    return {
-        "from": source,
-        prior.kind: list(prior.params),
-        "mean": prior.mean,
-        "interval_95": [lo, hi],
-        **prior.evidence,
-    }
+def _set_aside(out: Path) -> list[pd.DataFrame]:
+    """The raw-image detections the detections stage set aside (``detections_rejected.csv``:
+    labels counted in the mosaic, with their boxes), where there are any."""
+    path = out / "detections_rejected.csv"
+    if not path.exists():
+        return []
+    rej = pd.read_csv(path)
+    if not {"label", "source", "image_id"} <= set(rej.columns):
+        return []
+    return [rej[rej["source"] == "image"]]
 
 
 def aggregate_by_label(
@@ -110,10 +35,16 @@ def aggregate_by_label(
     ``individuals.parquet``, ``hypotheses.csv``, ``aggregate_rejected.csv`` and, for the
     bayes method, ``footprints.parquet`` and ``abundance_posterior.csv``.  Priors given as
     ``from-stationary`` / ``from-verdicts`` are derived from the survey's evidence
-    (:func:`p_detect_from_stationary`, :func:`false_alarms_from_verdicts`; ``verdicts``
+    (:func:`~reefcensus.aggregate.evidence.p_detect_prior_from_stationary` on the localised
+    table and the detections the detections stage set aside,
+    :func:`~reefcensus.aggregate.evidence.false_alarm_prior_from_annotations`; ``verdicts``
     relative to ``base``) and recorded per label."""
     from reefcensus.aggregate import RandomWalkModel, aggregate
     from reefcensus.aggregate.bayes import Priors, default_model
+    from reefcensus.aggregate.evidence import (
+        false_alarm_prior_from_annotations,
+        p_detect_prior_from_stationary,
+    )
     from reefcensus.fileio import atomic_path
     from reefcensus.report.writers import write_geopackage_layers, write_parquet, write_rejected
 
@@ -148,19 +79,31 @@ def aggregate_by_label(
             p_beta, fa_gamma = ac.p_detect_prior, ac.false_alarm_prior
             if p_beta == "from-stationary":
                 if pd_prior is None:
-                    pd_prior = p_detect_from_stationary(loc, survey, ac, out, convention=convention)
+                    pd_prior = p_detect_prior_from_stationary(
+                        [loc, *_set_aside(out)],
+                        survey,
+                        label=ac.stationary_label,
+                        max_px=ac.stationary_match_px,
+                        weight=ac.stationary_weight,
+                        convention=convention,
+                        field='aggregate.p_detect_prior = "from-stationary"',
+                    )
                 p_beta = pd_prior.params
-                derived["p_detect_prior"] = _prior_record("stationary targets", pd_prior)
+                derived["p_detect_prior"] = pd_prior.record("stationary targets")
             if fa_gamma == "from-verdicts":
                 path = Path(ac.verdicts)
                 path = path if path.is_absolute() or base is None else base / path
                 usable = int((sub["status"] == "hit").sum()) if "status" in sub else len(sub)
                 assert footprints is not None
-                fa_prior = false_alarms_from_verdicts(
-                    path, label, detections=usable, images=len(footprints)
+                fa_prior = false_alarm_prior_from_annotations(
+                    path,
+                    label,
+                    detections=usable,
+                    images=len(footprints),
+                    field="aggregate.verdicts",
                 )
                 fa_gamma = fa_prior.params
-                derived["false_alarm_prior"] = _prior_record("verification verdicts", fa_prior)
+                derived["false_alarm_prior"] = fa_prior.record("verification verdicts")
             opts = {
                 "model": default_model(**walk, localisation_sd_m=ac.localisation_sd_m),
                 "footprints": footprints,
