@@ -13,16 +13,119 @@ from reefcensus.cli.common import JsonFlag, Output, _emit, _read_table, err
 from reefcensus.errors import ReefcensusError
 
 
-def _pair(text: str | None, option: str) -> tuple[float, float] | None:
-    if text is None:
-        return None
+def _pair(
+    text: str | None, option: str, derived: str | None = None
+) -> tuple[float, float] | str | None:
+    """Two positive numbers 'A,B' (a prior's parameters), or the keyword ``derived`` (a prior
+    derived from the survey's evidence)."""
+    if text is None or (derived is not None and text == derived):
+        return text
+    also = f" or {derived}" if derived else ""
     try:
         a, b = (float(v) for v in text.split(","))
     except ValueError:
-        raise ReefcensusError(f"{option}: expected two numbers 'A,B', got {text!r}") from None
+        raise ReefcensusError(f"{option}: expected two numbers 'A,B'{also}, got {text!r}") from None
     if not (a > 0 and b > 0):
         raise ReefcensusError(f"{option}: both numbers must be positive, got {text!r}")
     return a, b
+
+
+P_DETECT_PRIOR_HELP = (
+    "bayes: Beta prior 'a,b' of P_D (default 1,1: flat), or from-stationary: from how often "
+    "the detector found the stationary targets (--stationary-label, counted in the mosaic) in "
+    "the raw images that saw them; needs --survey. Use it on small surveys or with many false "
+    "alarms, where the data alone pin P_D down poorly, and where the detector finds those "
+    "targets about as well as the animals counted (else lower --stationary-weight)"
+)
+FALSE_ALARM_PRIOR_HELP = (
+    "bayes: Gamma prior 'shape,rate' of false alarms per image (default 1,10), or "
+    "from-verdicts: each label's, from the true/false verdicts in --verdicts. Use it when a "
+    "person has verified a random sample of the detections"
+)
+
+
+def _stationary_prior(
+    tables: list,
+    survey: Any,
+    names: str,
+    *,
+    label: str,
+    max_px: float,
+    weight: float,
+    convention: str,
+):
+    """The P_D prior from the stationary targets in ``tables`` (the localised table, then
+    --stationary), seen from the survey's images; ``names``: those tables, for the errors."""
+    from reefcensus.aggregate.evidence import p_detect_prior_from_stationary
+    from reefcensus.errors import InputError
+
+    where = "--p-detect-prior from-stationary"
+    prior = p_detect_prior_from_stationary(
+        tables,
+        survey,
+        label=label,
+        max_px=max_px,
+        weight=weight,
+        convention=convention,
+        path=names,
+        field=where,
+    )
+    if prior.evidence["raw_detections"] == 0:
+        raise InputError(
+            names,
+            f"no raw-image detection of {label!r}: every view would count as missed",
+            field=where,
+            expected=f"{label!r} rows of source 'image' (image_id, u, v or a box) in the table or "
+            "in --stationary (e.g. the run's detections_rejected.csv)",
+        )
+    return prior
+
+
+def _verdict_priors(table, verdicts: Path, images: int, base):
+    """Each label's Priors (``base`` with the false-alarm prior from ``verdicts``) and the
+    derived priors, from its usable detections (status hit) in ``images`` images."""
+    from dataclasses import replace
+
+    import pandas as pd
+
+    from reefcensus.aggregate.evidence import false_alarm_prior_from_annotations
+
+    if "label" not in table:
+        raise ReefcensusError(
+            "--false-alarm-prior from-verdicts: the table has no 'label' column (the verdicts "
+            "are counted per label)"
+        )
+    labels = table["label"].astype(str)
+    usable = table["status"] == "hit" if "status" in table else pd.Series(True, table.index)
+    priors, found = {}, {}
+    for label in sorted(labels.unique()):
+        prior = false_alarm_prior_from_annotations(
+            verdicts, label, detections=int((usable & (labels == label)).sum()), images=images
+        )
+        priors[label] = replace(base, false_alarms_gamma=prior.params)
+        found[label] = prior
+    return priors, found
+
+
+def _prior_note(prior, what: str) -> str:
+    lo, hi = prior.interval()
+    e = prior.evidence
+    if prior.kind == "beta":
+        text = (
+            f"P_D prior from {e['mosaic_targets']} {e['label']!r} of the mosaic: "
+            f"{e['targets']} seen in {e['views']} raw-image views, detected in {e['detected']} "
+            f"(design effect {e['design_effect']:.2f}, weight {e['weight']:g}): "
+            f"Beta({prior.params[0]:.1f}, {prior.params[1]:.1f}), mean {prior.mean:.2f} "
+            f"(95 % {lo:.2f}-{hi:.2f})"
+        )
+    else:
+        text = (
+            f"false-alarm prior of {what!r} from verdicts ({e['verified_true']} true, "
+            f"{e['verified_false']} false) with {e['detections']} detections in "
+            f"{e['images']} images: Gamma({prior.params[0]:.2f}, {prior.params[1]:.1f}), "
+            f"mean {prior.mean:.3f} per image (95 % {lo:.3f}-{hi:.3f})"
+        )
+    return text
 
 
 METHOD_HELP = (
@@ -75,13 +178,55 @@ def aggregate(
         float | None,
         typer.Option(help="false alarms per image: fixed instead of learnt (exact: 0.02)"),
     ] = None,
-    p_detect_prior: Annotated[
-        str | None, typer.Option(help="bayes: Beta prior 'a,b' of P_D (default 1,1: flat)")
+    p_detect_prior: Annotated[str | None, typer.Option(help=P_DETECT_PRIOR_HELP)] = None,
+    false_alarm_prior: Annotated[str | None, typer.Option(help=FALSE_ALARM_PRIOR_HELP)] = None,
+    verdicts: Annotated[
+        Path | None,
+        typer.Option(
+            help="annotation file of 'reefcensus annotate --mode verify' (true/false verdicts "
+            "on a random sample of the detections), for --false-alarm-prior from-verdicts"
+        ),
     ] = None,
-    false_alarm_prior: Annotated[
+    survey: Annotated[
+        Path | None,
+        typer.Option(
+            help="survey.toml: its cameras, navigation and mesh reproject the stationary "
+            "targets into the raw images (--p-detect-prior from-stationary); the image "
+            "footprints are cast from it when --footprints is not given"
+        ),
+    ] = None,
+    stationary: Annotated[
+        Path | None,
+        typer.Option(
+            help="from-stationary: a table of the stationary label's detections besides the "
+            "table's own (.gpkg, .parquet or .csv; mosaic ones localised, raw-image ones with "
+            "image_id and u, v or a box), e.g. a run's detections_rejected.csv"
+        ),
+    ] = None,
+    stationary_label: Annotated[
         str | None,
-        typer.Option(help="bayes: Gamma prior 'shape,rate' of false alarms per image (1,10)"),
+        typer.Option(
+            help="from-stationary: the label of the stationary targets (default urchin); "
+            "its rows are evidence of P_D, not aggregated"
+        ),
     ] = None,
+    stationary_match_px: Annotated[
+        float,
+        typer.Option(
+            help="from-stationary: a view counts as detected with a detection this close "
+            "(px); views this close to the image border are left out"
+        ),
+    ] = 20.0,
+    stationary_weight: Annotated[
+        float,
+        typer.Option(
+            help="from-stationary: how much the stationary targets' evidence counts for the "
+            "aggregated labels (0..1]"
+        ),
+    ] = 1.0,
+    convention: Annotated[
+        str, typer.Option(help="attitude convention of --survey (as given to localise)")
+    ] = "zyx-body",
     localisation_sd: Annotated[
         float | None,
         typer.Option(help="bayes: position error of a detection per axis, m (default 0.05)"),
@@ -134,6 +279,32 @@ def aggregate(
             f"{', '.join(sorted(AGGREGATORS))})"
         )
 
+    pd_prior = _pair(p_detect_prior, "--p-detect-prior", "from-stationary")
+    fa_prior = _pair(false_alarm_prior, "--false-alarm-prior", "from-verdicts")
+    from_stationary = pd_prior == "from-stationary"
+    from_verdicts = fa_prior == "from-verdicts"
+    if from_verdicts and verdicts is None:
+        raise ReefcensusError(
+            "--false-alarm-prior from-verdicts needs --verdicts ANNOTATIONS.json (the "
+            "annotation file with the true/false verdicts)"
+        )
+    if verdicts is not None and not from_verdicts:
+        raise ReefcensusError("--verdicts is read only with --false-alarm-prior from-verdicts")
+    if from_stationary and survey is None:
+        raise ReefcensusError(
+            "--p-detect-prior from-stationary needs --survey SURVEY.toml (its images, "
+            "cameras and mesh reproject the stationary targets into the raw images)"
+        )
+    if not from_stationary and (stationary is not None or stationary_label is not None):
+        given = "--stationary" if stationary is not None else "--stationary-label"
+        raise ReefcensusError(f"{given} is read only with --p-detect-prior from-stationary")
+    if not 0 < stationary_weight <= 1:
+        raise ReefcensusError(f"--stationary-weight: expected 0 < w <= 1, got {stationary_weight}")
+    if not stationary_match_px > 0:
+        raise ReefcensusError(f"--stationary-match-px: expected > 0, got {stationary_match_px}")
+    label_of_targets = stationary_label or "urchin"
+
+    notes: list[str] = []  # said on stderr once every input has been checked
     defaults = {"sigma2_m2_per_s": 0.0094, "footprint_area_m2": 1.6 * 1.3, "density_per_m2": 0.03}
     foot = None
     if preset is not None:
@@ -151,11 +322,9 @@ def aggregate(
         foot = sim.footprints if preset != "table5.1" else None
         if preset != "table5.1":
             true_n = int(table.loc[table["individual_id"] >= 0, "individual_id"].nunique())
-            err.print(
+            notes.append(
                 f"simulated {preset} survey (seed {seed}): {len(table)} detections, "
-                f"{true_n} individuals detected at least once (the truth)",
-                highlight=False,
-                soft_wrap=True,
+                f"{true_n} individuals detected at least once (the truth)"
             )
         area = cfg.region_x_m * cfg.region_y_m
         defaults = {
@@ -173,16 +342,68 @@ def aggregate(
         if not footprints.is_file():
             raise ReefcensusError(f"{footprints}: footprints file not found")
         foot = pd.read_csv(footprints)
+    survey_obj = None
+    if survey is not None:
+        from reefcensus.survey import load_survey
+
+        survey_obj = load_survey(survey)
+    if survey_obj is not None and foot is None and method in ("auto", "bayes"):
+        from reefcensus.localise.footprints import image_footprints
+
+        foot = image_footprints(survey_obj, convention=convention)
+        notes.append(f"image footprints cast from {survey}: {len(foot)} images")
     if method == "auto":
         method = "bayes" if foot is not None else "exact"
         if foot is None:
-            err.print(
+            notes.append(
                 "no image footprints (--footprints): using the exact method, which "
-                "cannot learn P_D or false alarms",
-                highlight=False,
-                soft_wrap=True,
+                "cannot learn P_D or false alarms"
             )
     bayes = method == "bayes"
+    if bayes and (foot is None or len(foot) == 0):
+        raise ReefcensusError(
+            "the bayes method needs the image footprints (where each image could see an "
+            "animal): --footprints CSV (timestamp, xmin, ymin, xmax, ymax per image) or "
+            "--survey SURVEY.toml"
+        )
+    if not bayes and (p_detect_prior or false_alarm_prior):
+        given = "--p-detect-prior" if p_detect_prior else "--false-alarm-prior"
+        raise ReefcensusError(
+            f"{given} is a prior of the bayes method, not of {method} (bayes needs the image "
+            "footprints: --footprints or --survey)"
+        )
+    derived: dict[str, dict[str, Any]] = {}  # label -> the priors derived for it
+    pd_record = None  # the P_D prior derived for every label
+    if from_stationary:
+        assert survey_obj is not None
+        tables = [table] if stationary is None else [table, _read_table(stationary)]
+        names = ", ".join(str(p) for p in (localised, stationary) if p is not None)
+        names = names or f"--preset {preset}"
+        p_prior = _stationary_prior(
+            tables,
+            survey_obj,
+            names,
+            label=label_of_targets,
+            max_px=stationary_match_px,
+            weight=stationary_weight,
+            convention=convention,
+        )
+        notes.append(_prior_note(p_prior, label_of_targets))
+        pd_prior = p_prior.params
+        pd_record = p_prior.record("stationary targets")
+        if "label" in table:
+            evidence = table["label"].astype(str) == label_of_targets
+            if evidence.any():
+                notes.append(
+                    f"{int(evidence.sum())} {label_of_targets!r} rows of the table are "
+                    "evidence of P_D: not aggregated"
+                )
+                table = table[~evidence].reset_index(drop=True)
+        if table.empty:
+            raise ReefcensusError(
+                f"{names}: no detections left to aggregate besides the stationary "
+                f"{label_of_targets!r}"
+            )
     model = RandomWalkModel(
         sigma2_m2_per_s=sigma2 if sigma2 is not None else defaults["sigma2_m2_per_s"],
         footprint_area_m2=footprint_area
@@ -227,20 +448,30 @@ def aggregate(
             "p_detect": p_detect,
             "false_alarms_per_image": false_alarms,
         }
-        pd_prior = _pair(p_detect_prior, "--p-detect-prior")
-        fa_prior = _pair(false_alarm_prior, "--false-alarm-prior")
         if pd_prior:
             prior_kw["p_detect_beta"] = pd_prior
-        if fa_prior:
+        if fa_prior and not from_verdicts:
             prior_kw["false_alarms_gamma"] = fa_prior
+        label_priors: dict[str, Any] = {}
+        if from_verdicts:
+            assert verdicts is not None and foot is not None  # checked above
+            label_priors, fa_found = _verdict_priors(table, verdicts, len(foot), Priors(**prior_kw))
+            for label, prior in fa_found.items():
+                notes.append(_prior_note(prior, label))
+                derived.setdefault(label, {})["false_alarm_prior"] = prior.record(
+                    "verification verdicts"
+                )
         by_method["bayes"] = {
             "model": model,
             "footprints": foot,
             "priors": Priors(**prior_kw),
+            "label_priors": label_priors,
             "sweeps": sweeps,
             "seed": seed,
             "posterior": posterior,
         }
+    for note in notes:
+        err.print(note, highlight=False, soft_wrap=True)
     result = run_aggregate(table, method, **by_method.get(method, {}))
     summary = result.summary()
     h = result.hypotheses
@@ -253,6 +484,10 @@ def aggregate(
             "tracks": [t for js in tops["tracks"] for t in json.loads(js)],
         }
     out = {**summary, "best": best}
+    for label, entry in out.get("labels", {}).items():
+        if pd_record is not None:
+            entry["p_detect_prior"] = pd_record
+        entry.update(derived.get(label, {}))
     if output is not None:
         from reefcensus.crs import local_crs, parse_crs
         from reefcensus.report.writers import write_geopackage
