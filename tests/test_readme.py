@@ -213,8 +213,35 @@ def _true_urchins(cwd: Path) -> None:
     tracks[tracks["label"] == "urchin"].to_csv(cwd / "urchins.csv", index=False)
 
 
+def _lobster_verdicts(cwd: Path) -> None:
+    """verified.json: verdicts on 40 detections drawn at random (seeded) from the simulated
+    lobster survey of seed 4, true or false as the simulation's truth says, saved as
+    ``reefcensus annotate --mode verify`` saves them."""
+    import numpy as np
+
+    from reefcensus.annotate.store import AnnotationStore
+    from reefcensus.simulate.pointprocess import simulate_point_process
+
+    det = simulate_point_process("lobster", seed=4).detections
+    sample = det.iloc[np.random.default_rng(0).choice(len(det), 40, replace=False)]
+    store = AnnotationStore(cwd / "verified.json", {"img": (640, 480)}, ["individual"])
+    pairs = zip(sample["detection_id"], sample["is_false_positive"], strict=True)
+    for k, (i, false) in enumerate(pairs):
+        a = store.add(
+            {
+                "image_id": "img",
+                "label": "individual",
+                "u": 10.0 + k,
+                "v": 10.0,
+                "detection_id": int(i),
+            }
+        )
+        store.update(a["id"], {"verdict": "false" if false else "true"})
+
+
 SETUPS = {
     "urchin_views": _urchin_views,
+    "lobster_verdicts": _lobster_verdicts,
     "bad_navigation": _bad_navigation,
     "true_urchins": _true_urchins,
 }
