@@ -290,6 +290,32 @@ def test_calibration_goals_on_lobster_surveys():
     assert bayes["ari"] > dbscan["ari"]
 
 
+@pytest.mark.long
+def test_calibration_goals_at_low_p_detect_with_many_false_alarms_given_the_surveys_evidence():
+    """The hard case (lobster, true P_D 0.6, 0.05 false alarms per image) on 60 fixed seeds
+    (fewer cannot tell the methods apart: the RMSE of 20 surveys varies by some 20 %): bayes
+    given what the survey itself holds (the P_D prior from 100 urchins' views; 40 detections
+    verified, giving the false-alarm prior and the score model) has |bias| <= 5 %, a lower
+    RMSE than DBSCAN with eps tuned on the truth, and its interval covers the truth in >= 90 %
+    of the surveys.  About 2 minutes (make test-long)."""
+    from reefcensus.aggregate.experiments import calibration, calibration_summary
+
+    table = calibration(
+        seeds=tuple(range(60)),
+        presets=("lobster",),
+        p_detect=(0.6,),
+        false_alarms=(0.05,),
+        methods=("dbscan", "bayes-evidence"),
+        show_progress=False,
+    )
+    s = calibration_summary(table).set_index("method")
+    bayes = s[s.index.str.startswith("bayes")].iloc[0]
+    dbscan = s[s.index.str.startswith("dbscan")].iloc[0]
+    assert abs(bayes["bias_pct"]) <= 5.0
+    assert bayes["rmse"] < dbscan["rmse"]
+    assert bayes["coverage"] >= 0.9
+
+
 def test_bayes_without_detections_counts_nobody():
     sim = simulate_point_process("lobster", seed=1)
     r = aggregate(sim.detections.iloc[:0], "bayes", footprints=sim.footprints)
@@ -478,3 +504,41 @@ def test_miss_terms_are_the_exact_escape_probabilities():
     se2 = np.sqrt(p * (1 - p) / n_paths) * (1 - (1 - pd_) ** 2) / np.exp(joint)
     assert abs(got2 - joint) < 4 * se2 + 1e-3
     assert abs(got2 - 2 * np.log(1 - pd_ * p)) > 10 * se2  # independence would be wrong
+
+
+def test_a_detectors_score_moves_the_odds_of_real_by_its_likelihood_ratio():
+    """One detection in a pass of 40 images, P_D and λ fixed: its posterior odds of being
+    real are multiplied by the score's likelihood ratio f_true(s) / f_false(s) (here true
+    scores Beta(2, 1), density 2s, false ones uniform: a ratio of 2s), within Monte Carlo
+    error of 6,000 sweeps."""
+    from reefcensus.aggregate.bayes import default_model, label_posterior
+    from reefcensus.aggregate.evidence import ScoreModel
+
+    t = np.arange(40.0)
+    foot = pd.DataFrame(
+        {"timestamp": t, "xmin": t / 2 - 0.8, "xmax": t / 2 + 0.8, "ymin": -0.65, "ymax": 0.65}
+    )
+    model = default_model(sigma2_m2_per_s=0.0094, footprint_area_m2=2.08, density_per_m2=0.03)
+
+    def logit_real(score, score_model):
+        det = pd.DataFrame(
+            {"detection_id": [0], "timestamp": [20.0], "x": [10.0], "y": [0.0], "score": [score]}
+        )
+        det["label"] = "individual"
+        priors = Priors(
+            p_detect=0.3, false_alarms_per_image=0.01, learn_density=False, score_model=score_model
+        )
+        p = label_posterior(det, foot, model=model, priors=priors, sweeps=6000, burn_in=100)
+        return float(np.log(p.p_real[0] / (1 - p.p_real[0])))
+
+    base = logit_real(0.5, None)
+    model_2s = ScoreModel((2.0, 1.0), (1.0, 1.0))
+    for s in (0.9, 0.2):
+        assert logit_real(s, model_2s) - base == pytest.approx(np.log(2 * s), abs=0.15)
+    with pytest.raises(ReefcensusError, match="no 'score'"):
+        label_posterior(
+            pd.DataFrame({"detection_id": [0], "timestamp": [20.0], "x": [10.0], "y": [0.0]}),
+            foot,
+            model=model,
+            priors=Priors(score_model=model_2s),
+        )

@@ -285,6 +285,9 @@ def test_pipeline_config_of_the_evidence_priors():
     assert ok.p_detect_prior == (1.0, 1.0)
     with pytest.raises(ValueError):
         AggregateSection(p_detect_prior="from-somewhere")
+    with pytest.raises(ValueError, match="scores_from_verdicts = true needs verdicts"):
+        AggregateSection(scores_from_verdicts=True)
+    assert AggregateSection(scores_from_verdicts=True, verdicts="a.json").scores_from_verdicts
 
 
 def test_pipeline_false_alarm_prior_from_an_annotation_file(tmp_path):
@@ -328,3 +331,51 @@ def test_calibration_with_a_p_detect_prior_from_urchins_learns_p_detect_closer_t
     urchins = learnt["bayes (P_D prior from 100 urchins' views)"]
     assert (abs(urchins - 0.8) < 0.05).all()
     assert (abs(urchins - 0.8) < abs(flat - 0.8)).all()
+
+
+def test_score_model_recovers_the_detectors_score_distributions():
+    """Scores of 3,000 verified true (Beta(5, 2)) and false (Beta(2, 3)) detections: the
+    fitted Betas are the true ones, and the log ratio is ln f_true - ln f_false, clipped."""
+    from scipy import stats
+
+    from reefcensus.aggregate.evidence import SCORE_LOG_RATIO_MAX, score_model_from_verdicts
+
+    rng = np.random.default_rng(8)
+    m = score_model_from_verdicts(rng.beta(5, 2, 3000), rng.beta(2, 3, 3000))
+    np.testing.assert_allclose(m.true_beta, (5, 2), rtol=0.1)
+    np.testing.assert_allclose(m.false_beta, (2, 3), rtol=0.1)
+    s = np.array([0.3, 0.6, 0.85, np.nan, 1.0, 0.0])
+    r = m.log_ratio(s)
+    exact = stats.beta.logpdf(s[:3], *m.true_beta) - stats.beta.logpdf(s[:3], *m.false_beta)
+    np.testing.assert_allclose(r[:3], exact, rtol=1e-12)
+    assert r[0] < 0 < r[2]  # a low score speaks for a false alarm, a high one for a real one
+    assert r[3] == 0.0  # no score: no evidence
+    assert abs(r[4]) <= SCORE_LOG_RATIO_MAX and abs(r[5]) <= SCORE_LOG_RATIO_MAX
+
+
+def test_score_model_needs_verdicts_of_both_kinds():
+    from reefcensus.aggregate.evidence import score_model_from_verdicts
+
+    with pytest.raises(ValueError, match="at least 5 verified true and 5 verified false"):
+        score_model_from_verdicts([0.9] * 20, [0.2, 0.3])
+    with pytest.raises(ValueError, match=r"in \[0, 1\]"):
+        score_model_from_verdicts([0.9] * 5 + [1.5], [0.2] * 6)
+
+
+def test_detection_verdicts_read_each_detection(tmp_path):
+    from reefcensus.annotate.store import AnnotationStore, detection_verdicts
+
+    store = AnnotationStore(tmp_path / "v.json", {"img": (640, 480)}, ["lobster"])
+    for k, verdict in enumerate(["true", "false", None]):
+        a = store.add(
+            {"image_id": "img", "label": "lobster", "u": 10.0 + k, "v": 10.0, "detection_id": 7 + k}
+        )
+        if verdict:
+            store.update(a["id"], {"verdict": verdict})
+    store.add({"image_id": "img", "label": "lobster", "u": 50.0, "v": 50.0})  # drawn by hand
+    got = detection_verdicts(tmp_path / "v.json")
+    assert got.to_dict("list") == {
+        "detection_id": [7, 8, 9],
+        "label": ["lobster"] * 3,
+        "verdict": ["true", "false", "unverified"],
+    }

@@ -278,3 +278,51 @@ def test_stationary_route_errors(world, tmp_path):
         str(urchins_only),
         "no detections left",
     )
+
+
+def test_scores_from_verdicts_fit_the_verified_detections_scores(lobsters, tmp_path):
+    """``--scores-from-verdicts``: the score model is the one fitted to the scores of the
+    detections judged true and false (matched on detection_id), said on stderr and recorded
+    in the JSON; without --verdicts, with too few false verdicts, or with another method,
+    one error line."""
+    from reefcensus.aggregate.evidence import score_model_from_verdicts
+    from reefcensus.annotate.store import AnnotationStore
+
+    d = lobsters["dir"]
+    det = pd.read_csv(d / "loc.csv")
+    sample = det.iloc[np.random.default_rng(1).choice(len(det), 40, replace=False)]
+    store = AnnotationStore(tmp_path / "v.json", {"img1": (640, 480)}, ["lobster"])
+    pairs = zip(sample["detection_id"], sample["is_false_positive"], strict=True)
+    for k, (i, fa) in enumerate(pairs):
+        a = store.add(
+            {"image_id": "img1", "label": "lobster", "u": 5.0 + k, "v": 5.0, "detection_id": int(i)}
+        )
+        store.update(a["id"], {"verdict": "false" if fa else "true"})
+    args = ["aggregate", d / "loc.csv", "--footprints", d / "foot.csv", "--sweeps", 200]
+    res = run(*args, "--verdicts", tmp_path / "v.json", "--scores-from-verdicts", "--json")
+    assert res.exit_code == 0, res.output
+    fa = sample["is_false_positive"].to_numpy(bool)
+    want = score_model_from_verdicts(sample["score"][~fa], sample["score"][fa])
+    got = json.loads(res.stdout)["labels"]["lobster"]["score_model"]
+    np.testing.assert_allclose(got["true_beta"], want.true_beta, rtol=1e-9)
+    np.testing.assert_allclose(got["false_beta"], want.false_beta, rtol=1e-9)
+    assert got["verified_false"] == int(fa.sum()) >= 5
+    assert "scores of 'lobster' from verdicts" in res.stderr
+
+    one_error_line(run(*args, "--scores-from-verdicts"), "--verdicts")
+    few = AnnotationStore(tmp_path / "few.json", {"img1": (640, 480)}, ["lobster"])
+    for k, i in enumerate(sample["detection_id"][:8]):
+        a = few.add(
+            {"image_id": "img1", "label": "lobster", "u": 5.0 + k, "v": 5.0, "detection_id": int(i)}
+        )
+        few.update(a["id"], {"verdict": "true"})
+    line = one_error_line(
+        run(*args, "--verdicts", tmp_path / "few.json", "--scores-from-verdicts"), "few.json"
+    )
+    assert "verified false" in line
+    one_error_line(
+        run(
+            *args, "--method", "dbscan", "--verdicts", tmp_path / "v.json", "--scores-from-verdicts"
+        ),
+        "--scores-from-verdicts",
+    )

@@ -68,6 +68,11 @@ class Priors:
     #: nominal density); False: the nominal density is taken as known
     learn_density: bool = True
     density_shape: float = 4.0
+    #: the detector's score distributions of true and false detections
+    #: (:class:`~reefcensus.aggregate.evidence.ScoreModel`, e.g. from verified detections):
+    #: each detection the method calls real is weighed by its score's likelihood ratio; None:
+    #: scores are not used
+    score_model: Any = None
 
 
 @dataclass
@@ -369,6 +374,21 @@ def _footprint_arrays(
     return t, (x0, y0, x1, y1)
 
 
+def _score_log_ratio(det: pd.DataFrame, priors: Priors) -> np.ndarray:
+    """Each detection's score log likelihood ratio, true against false (0 everywhere without
+    a score model); a score model needs a ``score`` column."""
+    if priors.score_model is None:
+        return np.zeros(len(det))
+    if "score" not in det:
+        raise InputError(
+            None,
+            "the score model weighs each detection by its score, but the table has no 'score'",
+            field="score",
+            expected="a detector score in [0, 1] per detection",
+        )
+    return priors.score_model.log_ratio(det["score"].to_numpy(float))
+
+
 def label_posterior(
     det: pd.DataFrame,
     footprints: pd.DataFrame,
@@ -406,6 +426,8 @@ def label_posterior(
     img_t, boxes = _footprint_arrays(footprints)
     links = gated_links(det, model)
     src, dst, ds = links.src.astype(np.int64), links.dst.astype(np.int64), links.ds
+    score_ratio = _score_log_ratio(det, priors)  # 0 without a score model
+    ds = ds + score_ratio[dst]  # a link makes its detection real
     grid = P_DETECT_GRID
     a, b = priors.p_detect_beta
     shape, rate = priors.false_alarms_gamma
@@ -435,7 +457,7 @@ def label_posterior(
         float(p_simulate),
     )
     rho = np.full(n, model.density_per_m2) if birth_density is None else np.asarray(birth_density)
-    birth_base = np.log(rho * model.footprint_area_m2)
+    birth_base = np.log(rho * model.footprint_area_m2) + score_ratio  # so does a start
     rho_ref = float(model.density_per_m2)
 
     def weights(p_detect: float, gi: int, lam: float, rho: float):
@@ -563,6 +585,7 @@ def _priors_record(priors: Priors) -> dict[str, Any]:
         "false_alarms_gamma": list(priors.false_alarms_gamma),
         "p_detect_fixed": priors.p_detect,
         "false_alarms_fixed": priors.false_alarms_per_image,
+        "score_model": None if priors.score_model is None else priors.score_model.record(),
     }
 
 

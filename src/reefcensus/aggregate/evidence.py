@@ -18,7 +18,13 @@
   ``N`` images then has ``λ = (1 - precision) D / N`` false alarms per image, whose
   distribution is matched (mean and variance) by a Gamma.
 
-Each function returns a :class:`DerivedPrior`: the prior's parameters and the evidence behind
+- **Detector scores from verification verdicts.**  The scores of the verified true and the
+  verified false detections give a Beta distribution each (maximum likelihood); a detection
+  of score ``s`` is then ``f_true(s) / f_false(s)`` times as likely under "real" as under
+  "false alarm" (:class:`ScoreModel`), which the bayes method multiplies into every
+  detection it calls real.
+
+Each prior function returns a :class:`DerivedPrior`: the prior's parameters and the evidence behind
 them, as the pipeline records it in ``run.json``.  :func:`p_detect_prior_from_stationary` and
 :func:`false_alarm_prior_from_annotations` go from a survey's tables and files to those
 priors; the pipeline (``[aggregate]``) and ``reefcensus aggregate`` both call them.
@@ -337,3 +343,118 @@ def false_alarm_prior_from_annotations(
     return false_alarm_prior_from_verdicts(
         int(row["true"]), int(row["false"]), detections=detections, images=images
     )
+
+
+#: the most a score may weigh, as a log likelihood ratio (a factor of 20 either way): a Beta
+#: fitted to a few dozen verdicts is least sure in the tails
+SCORE_LOG_RATIO_MAX = 3.0
+
+
+@dataclass(frozen=True)
+class ScoreModel:
+    """Score distributions of true and false detections: ``Beta(*true_beta)`` and
+    ``Beta(*false_beta)`` on (0, 1); ``evidence``: the verdicts behind them."""
+
+    true_beta: tuple[float, float]
+    false_beta: tuple[float, float]
+    evidence: dict[str, Any] = field(default_factory=dict)
+
+    def log_ratio(self, scores: ArrayLike) -> np.ndarray:
+        """``ln f_true(s) - ln f_false(s)`` per detection, within ±:data:`SCORE_LOG_RATIO_MAX`
+        (a missing score: 0, no evidence either way)."""
+        from scipy import stats
+
+        s = np.asarray(scores, dtype=float)
+        out = np.zeros(s.shape)
+        ok = np.isfinite(s)
+        c = np.clip(s[ok], 1e-4, 1 - 1e-4)
+        r = stats.beta.logpdf(c, *self.true_beta) - stats.beta.logpdf(c, *self.false_beta)
+        out[ok] = np.clip(r, -SCORE_LOG_RATIO_MAX, SCORE_LOG_RATIO_MAX)
+        return out
+
+    def record(self) -> dict[str, Any]:
+        return {
+            "true_beta": list(self.true_beta),
+            "false_beta": list(self.false_beta),
+            "max_log_ratio": SCORE_LOG_RATIO_MAX,
+            **self.evidence,
+        }
+
+
+def _beta_fit(x: np.ndarray) -> tuple[float, float]:
+    from scipy import stats
+
+    c = np.clip(x, 1e-4, 1 - 1e-4)
+    a, b, _, _ = stats.beta.fit(c, floc=0, fscale=1)
+    return float(a), float(b)
+
+
+def score_model_from_verdicts(
+    true_scores: ArrayLike, false_scores: ArrayLike, *, min_each: int = 5
+) -> ScoreModel:
+    """The :class:`ScoreModel` of verified detections' scores (``true_scores`` of those judged
+    true, ``false_scores`` of those judged false; scores in [0, 1]): a Beta of each, fitted
+    by maximum likelihood (scipy).  Needs ``min_each`` verdicts of each kind."""
+    t = np.asarray(true_scores, dtype=float)
+    f = np.asarray(false_scores, dtype=float)
+    t, f = t[np.isfinite(t)], f[np.isfinite(f)]
+    if len(t) < min_each or len(f) < min_each:
+        raise ValueError(
+            f"need at least {min_each} verified true and {min_each} verified false detections "
+            f"with a score (got {len(t)} and {len(f)})"
+        )
+    if ((t < 0) | (t > 1)).any() or ((f < 0) | (f > 1)).any():
+        raise ValueError("scores must be in [0, 1]")
+    return ScoreModel(
+        _beta_fit(t),
+        _beta_fit(f),
+        {
+            "verified_true": len(t),
+            "verified_false": len(f),
+            "mean_score_true": float(t.mean()),
+            "mean_score_false": float(f.mean()),
+        },
+    )
+
+
+def score_models_from_annotations(
+    table, path: str | PathLike[str], *, field: str | None = None
+) -> dict[str, ScoreModel]:
+    """Each label's :class:`ScoreModel` from the scores of its detections in ``table``
+    (``detection_id, label, score``) judged true and false in the annotation file ``path``
+    (matched on ``detection_id``).  A missing column, an unreadable file or a label with too
+    few verdicts is an :class:`~reefcensus.errors.InputError` naming the file and ``field``."""
+    from pathlib import Path
+
+    from reefcensus.annotate.store import detection_verdicts
+    from reefcensus.errors import InputError
+
+    path = Path(path)
+    for col in ("detection_id", "label", "score"):
+        if col not in table:
+            raise InputError(
+                None,
+                f"the detections have no {col!r} column: the verdicts are matched to them by "
+                "detection_id, per label, and their scores fitted",
+                field=field,
+            )
+    if path.is_dir():
+        raise InputError(path, "is a folder", field=field, expected="an annotation file (JSON)")
+    try:
+        judged = detection_verdicts(path)
+    except ValueError as exc:
+        raise InputError(path, str(exc).removeprefix(f"{path}: "), field=field) from None
+    judged = judged[judged["verdict"].isin(["true", "false"])]
+    rows = table[["detection_id", "label", "score"]].merge(
+        judged[["detection_id", "verdict"]], on="detection_id"
+    )
+    models = {}
+    for label in sorted(table["label"].astype(str).unique()):
+        mine = rows[rows["label"].astype(str) == label]
+        score = mine["score"].to_numpy(float)
+        true = (mine["verdict"] == "true").to_numpy()
+        try:
+            models[label] = score_model_from_verdicts(score[true], score[~true])
+        except ValueError as exc:
+            raise InputError(path, f"{label!r}: {exc}", field=field) from None
+    return models

@@ -245,6 +245,57 @@ def detected_truth(det: pd.DataFrame) -> int:
     return int(det.loc[det["individual_id"] >= 0, "individual_id"].nunique())
 
 
+#: every method :func:`calibration` runs
+CALIBRATION_METHODS = (
+    "raw",
+    "dbscan",
+    "exact",
+    "bayes",
+    "bayes-urchins",
+    "bayes-evidence",
+    "stonesoup",
+)
+
+#: the calibration's bayes variants given the survey's own evidence (issue 14, 2b)
+EVIDENCE_METHODS = {
+    "bayes-urchins": "bayes (P_D prior from 100 urchins' views)",
+    "bayes-evidence": "bayes (urchins' P_D prior, 40 verified: λ prior and scores)",
+}
+
+
+def evidence_priors(sim, seed: int, *, urchins: int = 100, verified: int = 0) -> dict[str, Any]:
+    """The bayes priors the survey's own evidence gives (the fields of
+    :class:`~reefcensus.aggregate.bayes.Priors`): ``urchins`` stationary targets seen in
+    3-15 raw images each, detected with the survey's true P_D (the P_D prior), and, with
+    ``verified`` > 0, that many of the survey's detections drawn at random and verified (true
+    or false as the simulation says): the false-alarm prior from the verdicts, and the score
+    distributions of the verified true and false detections (when each has 5 or more)."""
+    from reefcensus.aggregate.evidence import (
+        false_alarm_prior_from_verdicts,
+        p_detect_prior_from_views,
+        score_model_from_verdicts,
+    )
+
+    rng = np.random.default_rng(seed + 7919)
+    views = rng.integers(3, 16, urchins)
+    out: dict[str, Any] = {
+        "p_detect_beta": p_detect_prior_from_views(
+            views, rng.binomial(views, sim.config.p_detect)
+        ).params
+    }
+    det = sim.detections
+    if verified and len(det):
+        pick = det.iloc[rng.choice(len(det), min(verified, len(det)), replace=False)]
+        false = pick["is_false_positive"].to_numpy(bool)
+        out["false_alarms_gamma"] = false_alarm_prior_from_verdicts(
+            int((~false).sum()), int(false.sum()), detections=len(det), images=len(sim.footprints)
+        ).params
+        if "score" in pick and min(int(false.sum()), int((~false).sum())) >= 5:
+            scores = pick["score"].to_numpy(float)
+            out["score_model"] = score_model_from_verdicts(scores[~false], scores[false])
+    return out
+
+
 def tune_dbscan_eps(
     preset: str, overrides: dict[str, Any], seeds, eps_grid=(0.2, 0.3, 0.5, 0.75, 1.0, 1.5, 2.0)
 ) -> float:
@@ -286,9 +337,15 @@ def calibration(
     posterior with P_D and false alarms learnt (never given).  The models get the preset's
     nominal density and sigma^2, not the true ones.  ``methods`` picks among ``raw``,
     ``dbscan``, ``exact``, ``bayes``, ``bayes-urchins`` (bayes with the Beta prior of P_D
-    that 100 urchins seen in 3-15 images each would give, :mod:`.evidence`) and
+    that 100 urchins seen in 3-15 images each would give, :mod:`.evidence`),
+    ``bayes-evidence`` (that prior, and 40 of the survey's detections verified: the
+    false-alarm prior and the score model from their verdicts, :func:`evidence_priors`; the
+    presets' scores: :data:`~reefcensus.simulate.pointprocess.DETECTOR_SCORES`) and
     ``stonesoup`` (Stone Soup's GM-PHD and JPDA, given the true P_D and false-alarm rate).
     One row per survey and method."""
+    unknown = sorted(set(methods) - set(CALIBRATION_METHODS))
+    if unknown:
+        raise ValueError(f"unknown calibration method(s) {unknown}: {CALIBRATION_METHODS}")
     rows = []
     jobs = [
         (pr, pd_, fa, dfac, sfac)
@@ -386,28 +443,24 @@ def calibration(
                     },
                 )
             )
-        if "bayes-urchins" in methods:
-            # the evidence a survey with stationary targets gives (issue 14, 2b): 100 urchins
-            # seen in 3-15 raw images each, detected with the survey's true P_D
+        evidence_methods = [m for m in ("bayes-urchins", "bayes-evidence") if m in methods]
+        for name in evidence_methods:
             from reefcensus.aggregate.bayes import Priors
-            from reefcensus.aggregate.evidence import p_detect_prior_from_views
 
-            rng = np.random.default_rng(seed + 7919)
-            views = rng.integers(3, 16, 100)
-            prior = p_detect_prior_from_views(views, rng.binomial(views, sim.config.p_detect))
+            priors = evidence_priors(sim, seed, verified=40 if name == "bayes-evidence" else 0)
             bu = aggregate(
                 det,
                 "bayes",
                 model=model,
                 footprints=sim.footprints,
-                priors=Priors(p_detect_beta=prior.params),
+                priors=Priors(**priors),
                 sweeps=sweeps,
                 seed=seed,
             )
             lab = next(iter(bu.meta["labels"].values()), {})
             estimates.append(
                 (
-                    "bayes (P_D prior from 100 urchins' views)",
+                    EVIDENCE_METHODS[name],
                     bu.meta["abundance_mean"],
                     bu.meta["abundance_low_95"],
                     bu.meta["abundance_high_95"],

@@ -16,6 +16,7 @@ from os import PathLike
 from pathlib import Path
 from typing import Annotated, Any, Literal, NamedTuple
 
+import numpy as np
 import pandas as pd
 from pydantic import BaseModel, ConfigDict, Field, ValidationError
 
@@ -492,11 +493,11 @@ def _box_key(a: dict, box: tuple[float, float, float, float]) -> tuple:
     return (a["image_id"], a["label"], *(round(c, 3) for c in box))
 
 
-def verdict_counts(path: str | PathLike[str]) -> pd.DataFrame:
-    """Verification verdicts of an annotation file, per label: ``label, true, false, skip,
-    unverified``, counting the imported detections only (annotations with a
-    ``detection_id``; ones drawn by hand are not detections).  The file is read and checked
-    as :class:`AnnotationStore` reads it; a bad file is a ``ValueError`` naming it."""
+def detection_verdicts(path: str | PathLike[str]) -> pd.DataFrame:
+    """The verdict on each imported detection of an annotation file: ``detection_id, label,
+    verdict`` (``true``, ``false``, ``skip`` or ``unverified``), for annotations with a
+    ``detection_id`` only (ones drawn by hand are not detections).  The file is read and
+    checked as :class:`AnnotationStore` reads it; a bad file is a ``ValueError`` naming it."""
     path = Path(path)
     if not path.exists():
         raise ValueError(f"{path}: file not found (an annotation file of reefcensus annotate)")
@@ -513,12 +514,20 @@ def verdict_counts(path: str | PathLike[str]) -> pd.DataFrame:
         except AnnotationError as e:
             raise ValueError(f"{path}: annotation {k}: {e}") from None
         if item.detection_id is not None:
-            rows.append((item.label, item.verdict or "unverified"))
+            rows.append((int(item.detection_id), item.label, item.verdict or "unverified"))
+    return pd.DataFrame(rows, columns=["detection_id", "label", "verdict"]).astype(
+        {"detection_id": np.int64, "label": object, "verdict": object}
+    )
+
+
+def verdict_counts(path: str | PathLike[str]) -> pd.DataFrame:
+    """Verification verdicts of an annotation file, per label: ``label, true, false, skip,
+    unverified``, counting the imported detections only (:func:`detection_verdicts`)."""
+    table = detection_verdicts(path)
     cols = ["true", "false", "skip", "unverified"]
-    if not rows:
+    if table.empty:
         return pd.DataFrame(
             {c: pd.Series(dtype=int if c != "label" else object) for c in ["label", *cols]}
         )
-    table = pd.DataFrame(rows, columns=["label", "verdict"])
     counts = pd.crosstab(table["label"], table["verdict"]).reindex(columns=cols, fill_value=0)
     return counts.reset_index().rename_axis(columns=None)

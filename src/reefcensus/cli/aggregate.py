@@ -107,6 +107,17 @@ def _verdict_priors(table, verdicts: Path, images: int, base):
     return priors, found
 
 
+def _score_note(model, label: str) -> str:
+    e = model.evidence
+    (ta, tb), (fa, fb) = model.true_beta, model.false_beta
+    return (
+        f"scores of {label!r} from verdicts ({e['verified_true']} true, mean score "
+        f"{e['mean_score_true']:.2f}; {e['verified_false']} false, mean "
+        f"{e['mean_score_false']:.2f}): true Beta({ta:.1f}, {tb:.1f}), false "
+        f"Beta({fa:.1f}, {fb:.1f})"
+    )
+
+
 def _prior_note(prior, what: str) -> str:
     lo, hi = prior.interval()
     e = prior.evidence
@@ -184,9 +195,20 @@ def aggregate(
         Path | None,
         typer.Option(
             help="annotation file of 'reefcensus annotate --mode verify' (true/false verdicts "
-            "on a random sample of the detections), for --false-alarm-prior from-verdicts"
+            "on a random sample of the detections), for --false-alarm-prior from-verdicts "
+            "and --scores-from-verdicts"
         ),
     ] = None,
+    scores_from_verdicts: Annotated[
+        bool,
+        typer.Option(
+            "--scores-from-verdicts",
+            help="bayes: weigh each detection by its detector score, as likely under 'real' "
+            "against 'false alarm' as the scores of the verified true and false detections "
+            "in --verdicts say (a Beta fitted to each; needs 5 of each with a score). Use it "
+            "when the detector's scores separate true from false detections",
+        ),
+    ] = False,
     survey: Annotated[
         Path | None,
         typer.Option(
@@ -288,8 +310,16 @@ def aggregate(
             "--false-alarm-prior from-verdicts needs --verdicts ANNOTATIONS.json (the "
             "annotation file with the true/false verdicts)"
         )
-    if verdicts is not None and not from_verdicts:
-        raise ReefcensusError("--verdicts is read only with --false-alarm-prior from-verdicts")
+    if scores_from_verdicts and verdicts is None:
+        raise ReefcensusError(
+            "--scores-from-verdicts needs --verdicts ANNOTATIONS.json (the annotation file "
+            "with the true/false verdicts)"
+        )
+    if verdicts is not None and not (from_verdicts or scores_from_verdicts):
+        raise ReefcensusError(
+            "--verdicts is read only with --false-alarm-prior from-verdicts or "
+            "--scores-from-verdicts"
+        )
     if from_stationary and survey is None:
         raise ReefcensusError(
             "--p-detect-prior from-stationary needs --survey SURVEY.toml (its images, "
@@ -366,8 +396,14 @@ def aggregate(
             "animal): --footprints CSV (timestamp, xmin, ymin, xmax, ymax per image) or "
             "--survey SURVEY.toml"
         )
-    if not bayes and (p_detect_prior or false_alarm_prior):
-        given = "--p-detect-prior" if p_detect_prior else "--false-alarm-prior"
+    if not bayes and (p_detect_prior or false_alarm_prior or scores_from_verdicts):
+        given = (
+            "--p-detect-prior"
+            if p_detect_prior
+            else "--false-alarm-prior"
+            if false_alarm_prior
+            else "--scores-from-verdicts"
+        )
         raise ReefcensusError(
             f"{given} is a prior of the bayes method, not of {method} (bayes needs the image "
             "footprints: --footprints or --survey)"
@@ -461,6 +497,20 @@ def aggregate(
                 derived.setdefault(label, {})["false_alarm_prior"] = prior.record(
                     "verification verdicts"
                 )
+        if scores_from_verdicts:
+            from dataclasses import replace
+
+            assert verdicts is not None  # checked above
+            base = Priors(**prior_kw)
+            from reefcensus.aggregate.evidence import score_models_from_annotations
+
+            models = score_models_from_annotations(table, verdicts, field="--scores-from-verdicts")
+            for label, score_model in models.items():
+                label_priors[label] = replace(
+                    label_priors.get(label, base), score_model=score_model
+                )
+                notes.append(_score_note(score_model, label))
+                derived.setdefault(label, {})["score_model"] = score_model.record()
         by_method["bayes"] = {
             "model": model,
             "footprints": foot,

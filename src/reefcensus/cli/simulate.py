@@ -101,7 +101,12 @@ def experiment_calibration(
     density_factors: Annotated[str, typer.Option(help="true density x preset's")] = "1",
     sigma2_factors: Annotated[str, typer.Option(help="true sigma^2 x preset's")] = "1",
     methods: Annotated[
-        str, typer.Option(help="raw, dbscan, exact, bayes, stonesoup (comma-separated)")
+        str,
+        typer.Option(
+            help="raw, dbscan, exact, bayes, bayes-urchins (P_D prior from urchins), "
+            "bayes-evidence (that, and 40 verified detections: false-alarm prior and scores), "
+            "stonesoup (comma-separated)"
+        ),
     ] = "raw,dbscan,exact,bayes",
     output: Annotated[Path, Output(help="output folder")] = Path("calibration"),
     as_json: JsonFlag = False,
@@ -109,11 +114,19 @@ def experiment_calibration(
     """Bias, RMSE, 95 % coverage and interval width of every method on the same simulated
     surveys, with P_D and false alarms learnt by bayes (never given), across true settings."""
     from reefcensus.aggregate.experiments import (
+        CALIBRATION_METHODS,
         calibration,
         calibration_summary,
         write_experiment,
     )
 
+    chosen = tuple(m.strip() for m in methods.split(","))
+    unknown = [m for m in chosen if m not in CALIBRATION_METHODS]
+    if unknown:
+        raise ReefcensusError(
+            f"--methods: unknown method(s) {', '.join(unknown)} "
+            f"(choose from {', '.join(CALIBRATION_METHODS)})"
+        )
     table = calibration(
         seeds=tuple(range(seeds)),
         presets=tuple(p.strip() for p in presets.split(",")),
@@ -121,7 +134,7 @@ def experiment_calibration(
         false_alarms=_grid_values(false_alarms, "--false-alarms"),
         density_factors=_grid_values(density_factors, "--density-factors"),
         sigma2_factors=_grid_values(sigma2_factors, "--sigma2-factors"),
-        methods=tuple(m.strip() for m in methods.split(",")),
+        methods=chosen,
     )
     summary = calibration_summary(table)
     paths = write_experiment(

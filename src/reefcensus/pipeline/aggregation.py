@@ -59,6 +59,9 @@ def aggregate_by_label(
     next_id = 0
     footprints: pd.DataFrame | None = None
     pd_prior = None  # derived once, for every bayes label
+    verdicts = None if ac.verdicts is None else Path(ac.verdicts)
+    if verdicts is not None and not verdicts.is_absolute() and base is not None:
+        verdicts = base / verdicts
     for label in sorted(loc["label"].astype(str).unique()):
         sub = loc[loc["label"] == label]
         method = ac.methods.get(label, ac.default)
@@ -91,12 +94,11 @@ def aggregate_by_label(
                 p_beta = pd_prior.params
                 derived["p_detect_prior"] = pd_prior.record("stationary targets")
             if fa_gamma == "from-verdicts":
-                path = Path(ac.verdicts)
-                path = path if path.is_absolute() or base is None else base / path
+                assert verdicts is not None
                 usable = int((sub["status"] == "hit").sum()) if "status" in sub else len(sub)
                 assert footprints is not None
                 fa_prior = false_alarm_prior_from_annotations(
-                    path,
+                    verdicts,
                     label,
                     detections=usable,
                     images=len(footprints),
@@ -104,6 +106,15 @@ def aggregate_by_label(
                 )
                 fa_gamma = fa_prior.params
                 derived["false_alarm_prior"] = fa_prior.record("verification verdicts")
+            score_model = None
+            if ac.scores_from_verdicts:
+                from reefcensus.aggregate.evidence import score_models_from_annotations
+
+                assert verdicts is not None
+                score_model = score_models_from_annotations(
+                    sub, verdicts, field="aggregate.scores_from_verdicts"
+                )[label]
+                derived["score_model"] = score_model.record()
             opts = {
                 "model": default_model(**walk, localisation_sd_m=ac.localisation_sd_m),
                 "footprints": footprints,
@@ -113,6 +124,7 @@ def aggregate_by_label(
                     p_detect=ac.p_detect,
                     false_alarms_per_image=ac.false_alarms_per_image,
                     learn_density=ac.learn_density,
+                    score_model=score_model,
                 ),
                 "sweeps": ac.sweeps,
                 "seed": seed,

@@ -94,6 +94,9 @@ class AggregateSection(_Section):
     #: an annotation file of ``reefcensus annotate`` with verdicts on a random sample of the
     #: detections (relative to the pipeline config)
     verdicts: Path | None = None
+    #: bayes: weigh each detection by its detector score, from the score distributions of
+    #: the detections judged true and false in ``verdicts`` (a Beta fitted to each)
+    scores_from_verdicts: bool = False
     localisation_sd_m: float = Field(default=0.05, ge=0)
     #: bayes: learn the density (prior mean density_per_m2); false: density_per_m2 is known
     learn_density: bool = True
@@ -104,6 +107,8 @@ class AggregateSection(_Section):
     def _verdicts_given(self) -> AggregateSection:
         if self.false_alarm_prior == "from-verdicts" and self.verdicts is None:
             raise ValueError('false_alarm_prior = "from-verdicts" needs verdicts = "FILE.json"')
+        if self.scores_from_verdicts and self.verdicts is None:
+            raise ValueError('scores_from_verdicts = true needs verdicts = "FILE.json"')
         return self
 
 

@@ -11,7 +11,7 @@ number of false positives spread uniformly over the footprint.
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass, replace
-from typing import Literal
+from typing import Any, Literal
 
 import numpy as np
 import pandas as pd
@@ -37,6 +37,11 @@ class PointProcessConfig:
     false_positives_per_image: float = 0.0
     localisation_noise_m: float = 0.0
     start_time_s: float = 0.0
+    #: detector scores, Beta(a, b) for real detections and for false positives (a ``score``
+    #: column, drawn from a stream of their own: the detections are those without scores);
+    #: None: no scores
+    score_true_beta: tuple[float, float] | None = None
+    score_false_beta: tuple[float, float] | None = None
 
     def count(self, rng: np.random.Generator) -> int:
         if self.n_individuals is not None:
@@ -45,6 +50,11 @@ class PointProcessConfig:
             raise ValueError("give n_individuals or density_per_m2")
         return int(rng.poisson(self.density_per_m2 * self.region_x_m * self.region_y_m))
 
+
+#: the presets' detector scores: Beta(5, 2) for real detections (mean 0.71), Beta(2, 3) for
+#: false positives (mean 0.40), an assumed detector of moderate skill (the bayes method uses
+#: scores only when given a score model, e.g. from verified detections)
+DETECTOR_SCORES: dict[str, Any] = {"score_true_beta": (5.0, 2.0), "score_false_beta": (2.0, 3.0)}
 
 PRESETS: dict[str, PointProcessConfig] = {
     # thesis Table 5.1: 1 m x 5 m strip, 3 individuals, single pass
@@ -71,6 +81,7 @@ PRESETS: dict[str, PointProcessConfig] = {
         footprint_x_m=1.0,
         footprint_y_m=1.0,
         line_spacing_m=1.0,
+        **DETECTOR_SCORES,
     ),
     # rock lobsters: 0.03 m^-2, sigma^2 = 0.0094 m^2/s, 1.6 m x 1.3 m footprint with overlap
     "lobster": PointProcessConfig(
@@ -86,6 +97,7 @@ PRESETS: dict[str, PointProcessConfig] = {
         p_detect=0.8,
         false_positives_per_image=0.02,
         localisation_noise_m=0.05,
+        **DETECTOR_SCORES,
     ),
 }
 
@@ -276,6 +288,14 @@ def simulate_point_process(
     det.insert(0, "detection_id", np.arange(len(det), dtype=np.int64))
     det.insert(5, "label", "individual")
     det = det.astype({"individual_id": np.int64, "is_false_positive": bool})
+    if cfg.score_true_beta is not None or cfg.score_false_beta is not None:
+        if cfg.score_true_beta is None or cfg.score_false_beta is None:
+            raise ValueError("give both score_true_beta and score_false_beta, or neither")
+        srng = np.random.default_rng([seed, 0x5C0E])
+        fp = det["is_false_positive"].to_numpy()
+        score = srng.beta(*cfg.score_true_beta, size=len(det))
+        score[fp] = srng.beta(*cfg.score_false_beta, size=int(fp.sum()))
+        det["score"] = score
     tracks = pd.DataFrame(
         {
             "individual_id": np.repeat(np.arange(n), len(times)),

@@ -32,7 +32,8 @@ def run(ctx: Context) -> dict:
 def _inputs(ctx: Context) -> list[Path]:
     """The verification verdicts, when the false-alarm prior is derived from them."""
     path = ctx.config.aggregate.verdicts
-    if path is None or ctx.config.aggregate.false_alarm_prior != "from-verdicts":
+    ac = ctx.config.aggregate
+    if path is None or (ac.false_alarm_prior != "from-verdicts" and not ac.scores_from_verdicts):
         return []
     return [path if path.is_absolute() else ctx.base / path]
 
