@@ -9,7 +9,10 @@ as the movement model):
 - an image sees an individual inside its footprint with probability ``P_D``, and places it
   with Gaussian error ``localisation_sd_m``;
 - each image adds Poisson(``λ``) false alarms, uniform over its footprint;
-- priors: ``P_D ~ Beta(a, b)`` (on a fine grid), ``λ ~ Gamma(shape, rate)`` per image.
+- priors: ``P_D ~ Beta(a, b)`` (on a fine grid), ``λ ~ Gamma(shape, rate)`` per image;
+- optionally the detector's scores: a detection of score ``s`` is ``f_true(s) / f_false(s)``
+  times as likely real as false (``Priors.score_model``, fitted to verified detections,
+  :mod:`.evidence`), a factor on every detection the association calls real.
 
 The unknowns are which detections are false alarms, how the others chain into tracks, ``P_D``
 and ``λ``.  :func:`reefcensus.aggregate.sampler.gibbs` samples them jointly (exact Gibbs moves
