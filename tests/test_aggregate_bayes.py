@@ -290,14 +290,13 @@ def test_calibration_goals_on_lobster_surveys():
     assert bayes["ari"] > dbscan["ari"]
 
 
-@pytest.mark.long
 def test_calibration_goals_at_low_p_detect_with_many_false_alarms_given_the_surveys_evidence():
     """The hard case (lobster, true P_D 0.6, 0.05 false alarms per image) on 60 fixed seeds
     (fewer cannot tell the methods apart: the RMSE of 20 surveys varies by some 20 %): bayes
     given what the survey itself holds (the P_D prior from 100 urchins' views; 40 detections
     verified, giving the false-alarm prior and the score model) has |bias| <= 5 %, a lower
     RMSE than DBSCAN with eps tuned on the truth, and its interval covers the truth in >= 90 %
-    of the surveys.  About 2 minutes (make test-long)."""
+    of the surveys (about 12 s)."""
     from reefcensus.aggregate.experiments import calibration, calibration_summary
 
     table = calibration(
