@@ -108,6 +108,33 @@ def _free_port() -> int:
         return s.getsockname()[1]
 
 
+def _stop_orphan_clusters(tmp: Path) -> None:
+    """Stop and remove the throw-away clusters of earlier test runs that were killed before
+    their fixture could stop them (their ``owner.pid`` names a process that is gone)."""
+    import shutil
+
+    for root in tmp.glob("reefcensus-pg-*"):
+        try:
+            owner = int((root / "owner.pid").read_text())
+        except (OSError, ValueError):
+            continue
+        try:
+            os.kill(owner, 0)
+            continue  # its run is still going
+        except ProcessLookupError:
+            pass
+        except PermissionError:
+            continue
+        if (root / "data" / "postmaster.pid").exists():
+            subprocess.run(
+                _as_cluster_owner(
+                    [str(PG_BIN / "pg_ctl"), "-D", str(root / "data"), "-m", "immediate", "stop"]
+                ),
+                capture_output=True,
+            )
+        shutil.rmtree(root, ignore_errors=True)
+
+
 @pytest.fixture(scope="session")
 def postgres_url():
     """A PostgreSQL URL with PostGIS: ``REEFCENSUS_TEST_POSTGRES_URL`` when set (an existing
@@ -125,7 +152,9 @@ def postgres_url():
         pytest.skip(f"PostgreSQL 15 not installed ({PG_BIN}): run tools/install-postgis.sh")
     if not POSTGIS_CONTROL.exists():
         pytest.skip(f"PostGIS not installed ({POSTGIS_CONTROL}): run tools/install-postgis.sh")
+    _stop_orphan_clusters(Path(tempfile.gettempdir()))
     root = Path(tempfile.mkdtemp(prefix="reefcensus-pg-"))
+    (root / "owner.pid").write_text(str(os.getpid()))
     data = root / "data"
     if os.geteuid() == 0:
         shutil.chown(root, "postgres", "postgres")
