@@ -147,6 +147,217 @@ METHOD_HELP = (
 )
 
 
+def _evidence_options(
+    p_detect_prior: str | None,
+    false_alarm_prior: str | None,
+    *,
+    verdicts: Path | None,
+    scores_from_verdicts: bool,
+    survey: Path | None,
+    stationary: Path | None,
+    stationary_label: str | None,
+    stationary_weight: float,
+    stationary_match_px: float,
+) -> tuple[Any, Any]:
+    """The two priors as given (numbers, a keyword or None), once the options that go with
+    them have been checked against each other."""
+    pd_prior = _pair(p_detect_prior, "--p-detect-prior", "from-stationary")
+    fa_prior = _pair(false_alarm_prior, "--false-alarm-prior", "from-verdicts")
+    from_stationary = pd_prior == "from-stationary"
+    from_verdicts = fa_prior == "from-verdicts"
+    if from_verdicts and verdicts is None:
+        raise ReefcensusError(
+            "--false-alarm-prior from-verdicts needs --verdicts ANNOTATIONS.json (the "
+            "annotation file with the true/false verdicts)"
+        )
+    if scores_from_verdicts and verdicts is None:
+        raise ReefcensusError(
+            "--scores-from-verdicts needs --verdicts ANNOTATIONS.json (the annotation file "
+            "with the true/false verdicts)"
+        )
+    if verdicts is not None and not (from_verdicts or scores_from_verdicts):
+        raise ReefcensusError(
+            "--verdicts is read only with --false-alarm-prior from-verdicts or "
+            "--scores-from-verdicts"
+        )
+    if from_stationary and survey is None:
+        raise ReefcensusError(
+            "--p-detect-prior from-stationary needs --survey SURVEY.toml (its images, "
+            "cameras and mesh reproject the stationary targets into the raw images)"
+        )
+    if not from_stationary and (stationary is not None or stationary_label is not None):
+        given = "--stationary" if stationary is not None else "--stationary-label"
+        raise ReefcensusError(f"{given} is read only with --p-detect-prior from-stationary")
+    if not 0 < stationary_weight <= 1:
+        raise ReefcensusError(f"--stationary-weight: expected 0 < w <= 1, got {stationary_weight}")
+    if not stationary_match_px > 0:
+        raise ReefcensusError(f"--stationary-match-px: expected > 0, got {stationary_match_px}")
+    return pd_prior, fa_prior
+
+
+def _bayes_options(
+    table,
+    foot,
+    model,
+    *,
+    pd_prior: Any,
+    fa_prior: Any,
+    p_detect: float | None,
+    false_alarms: float | None,
+    verdicts: Path | None,
+    scores_from_verdicts: bool,
+    notes: list[str],
+    derived: dict[str, dict[str, Any]],
+) -> dict[str, Any]:
+    """The bayes method's options: the priors (given, or derived from the verdicts per
+    label, with the score models); each derived prior is added to ``notes`` and ``derived``."""
+    from dataclasses import replace
+
+    from reefcensus.aggregate.bayes import Priors
+    from reefcensus.aggregate.evidence import score_models_from_annotations
+
+    prior_kw: dict[str, Any] = {
+        "p_detect": p_detect,
+        "false_alarms_per_image": false_alarms,
+    }
+    if pd_prior:
+        prior_kw["p_detect_beta"] = pd_prior
+    if fa_prior and fa_prior != "from-verdicts":
+        prior_kw["false_alarms_gamma"] = fa_prior
+    label_priors: dict[str, Any] = {}
+    if fa_prior == "from-verdicts":
+        assert verdicts is not None and foot is not None  # checked above
+        label_priors, fa_found = _verdict_priors(table, verdicts, len(foot), Priors(**prior_kw))
+        for label, prior in fa_found.items():
+            notes.append(_prior_note(prior, label))
+            derived.setdefault(label, {})["false_alarm_prior"] = prior.record(
+                "verification verdicts"
+            )
+    if scores_from_verdicts:
+        assert verdicts is not None  # checked above
+        base = Priors(**prior_kw)
+        models = score_models_from_annotations(table, verdicts, field="--scores-from-verdicts")
+        for label, score_model in models.items():
+            label_priors[label] = replace(label_priors.get(label, base), score_model=score_model)
+            notes.append(_score_note(score_model, label))
+            derived.setdefault(label, {})["score_model"] = score_model.record()
+    return {
+        "model": model,
+        "footprints": foot,
+        "priors": Priors(**prior_kw),
+        "label_priors": label_priors,
+    }
+
+
+def _input_table(preset: str | None, seed: int, localised: Path | None):
+    """``(table, footprints or None, the walk's defaults, notes)``: the simulated preset's
+    detections (and footprints), or the localised table."""
+    notes: list[str] = []
+    defaults = {"sigma2_m2_per_s": 0.0094, "footprint_area_m2": 1.6 * 1.3, "density_per_m2": 0.03}
+    foot = None
+    if preset is not None:
+        from reefcensus.simulate.pointprocess import (
+            PRESETS,
+            simulate_point_process,
+            table51_detections,
+        )
+
+        if preset not in PRESETS:
+            raise ReefcensusError(f"unknown preset {preset!r}; choose one of {sorted(PRESETS)}")
+        cfg = PRESETS[preset]
+        sim = simulate_point_process(preset, seed=seed)
+        table = table51_detections() if preset == "table5.1" else sim.detections
+        foot = sim.footprints if preset != "table5.1" else None
+        if preset != "table5.1":
+            true_n = int(table.loc[table["individual_id"] >= 0, "individual_id"].nunique())
+            notes.append(
+                f"simulated {preset} survey (seed {seed}): {len(table)} detections, "
+                f"{true_n} individuals detected at least once (the truth)"
+            )
+        area = cfg.region_x_m * cfg.region_y_m
+        defaults = {
+            "sigma2_m2_per_s": cfg.sigma2_m2_per_s,
+            "footprint_area_m2": cfg.footprint_x_m * cfg.footprint_y_m,
+            # the preset's nominal density: never the simulation's own count
+            "density_per_m2": cfg.density_per_m2 or (cfg.n_individuals or 1) / area,
+            "localisation_sd_m": max(cfg.localisation_noise_m, 0.01),
+        }
+    elif localised is not None:
+        table = _read_table(localised)
+    else:
+        raise ReefcensusError("give a localised table or --preset")
+    return table, foot, defaults, notes
+
+
+def _write_outputs(result, output: Path, crs: str | None, localised: Path | None) -> dict:
+    """The individuals GeoPackage and, beside it, the hypotheses, assignments, rejected and
+    abundance tables; returns their paths."""
+    from reefcensus.crs import local_crs, parse_crs
+    from reefcensus.report.writers import write_geopackage
+
+    crs_text = crs
+    if crs_text is None and localised is not None and localised.suffix.lower() == ".gpkg":
+        import pyogrio
+
+        crs_text = pyogrio.read_info(localised)["crs"]
+    if crs_text is None:
+        err.print(
+            "no --crs given: individuals are written in a local frame at (0, 0)",
+            highlight=False,
+        )
+    crs_obj = parse_crs(crs_text) if crs_text else local_crs(0.0, 0.0)
+    ind = result.individuals.drop(columns="track")
+    write_geopackage(ind, output, "individuals", crs_obj)
+    result.hypotheses.to_csv(output.with_name(output.stem + "_hypotheses.csv"), index=False)
+    result.assignments.to_csv(output.with_name(output.stem + "_assignments.csv"), index=False)
+    result.rejected.to_csv(output.with_name(output.stem + "_rejected.csv"), index=False)
+    outputs = {"individuals": str(output)}
+    if result.abundance_pmf is not None:
+        pmf_path = output.with_name(output.stem + "_abundance_pmf.csv")
+        result.abundance_pmf.to_csv(pmf_path, index=False)
+        outputs["abundance_pmf"] = str(pmf_path)
+    return outputs
+
+
+def _summary_lines(summary: dict, m: dict, bayes: bool) -> list[str]:
+    """What ``aggregate`` prints: the count, and for bayes the posterior of each label."""
+    lines = [
+        f"{summary['method']}: {summary['abundance']} individuals from {summary['detections']} "
+        f"detections ({summary['rejected']} rejected), {summary['groups']} groups, "
+        f"{summary['hypotheses']} hypotheses"
+    ]
+    if bayes:
+        interval = (
+            f"95 % {m['abundance_low_95']}-{m['abundance_high_95']}"
+            if m.get("abundance_low_95") is not None
+            else "no interval: --no-posterior"
+        )
+        lines = [
+            f"bayes: abundance {m['abundance_mean']:.1f} (median {m['abundance_median']}, "
+            f"{interval}, MAP "
+            f"{m['abundance_map']}) from {summary['detections'] + summary['rejected']} "
+            f"detections ({summary['rejected']} judged false alarms)"
+        ]
+        for label, v in m["labels"].items():
+            head = (
+                f"  {label}: {v['abundance_mean']:.1f} (95 % {v['abundance_low_95']}-"
+                f"{v['abundance_high_95']})"
+                if v["posterior"]
+                else f"  {label}: {v['abundance_mean']:.0f} (MAP)"
+            )
+            lines.append(
+                f"{head}; P_D {v['p_detect_mean']:.2f} "
+                f"({v['p_detect_95'][0]:.2f}-{v['p_detect_95'][1]:.2f}), false alarms per "
+                f"image {v['false_alarms_per_image_mean']:.3f} "
+                f"({v['false_alarms_per_image_95'][0]:.3f}-"
+                f"{v['false_alarms_per_image_95'][1]:.3f}), "
+                f"density {v['density_per_m2_mean']:.3f} m^-2"
+            )
+    elif "abundance_low_95" in m:
+        lines.append(f"  95 % interval {m['abundance_low_95']}-{m['abundance_high_95']}")
+    return lines
+
+
 @app.command()
 def aggregate(
     localised: Annotated[
@@ -301,73 +512,22 @@ def aggregate(
             f"{', '.join(sorted(AGGREGATORS))})"
         )
 
-    pd_prior = _pair(p_detect_prior, "--p-detect-prior", "from-stationary")
-    fa_prior = _pair(false_alarm_prior, "--false-alarm-prior", "from-verdicts")
+    pd_prior, fa_prior = _evidence_options(
+        p_detect_prior,
+        false_alarm_prior,
+        verdicts=verdicts,
+        scores_from_verdicts=scores_from_verdicts,
+        survey=survey,
+        stationary=stationary,
+        stationary_label=stationary_label,
+        stationary_weight=stationary_weight,
+        stationary_match_px=stationary_match_px,
+    )
     from_stationary = pd_prior == "from-stationary"
-    from_verdicts = fa_prior == "from-verdicts"
-    if from_verdicts and verdicts is None:
-        raise ReefcensusError(
-            "--false-alarm-prior from-verdicts needs --verdicts ANNOTATIONS.json (the "
-            "annotation file with the true/false verdicts)"
-        )
-    if scores_from_verdicts and verdicts is None:
-        raise ReefcensusError(
-            "--scores-from-verdicts needs --verdicts ANNOTATIONS.json (the annotation file "
-            "with the true/false verdicts)"
-        )
-    if verdicts is not None and not (from_verdicts or scores_from_verdicts):
-        raise ReefcensusError(
-            "--verdicts is read only with --false-alarm-prior from-verdicts or "
-            "--scores-from-verdicts"
-        )
-    if from_stationary and survey is None:
-        raise ReefcensusError(
-            "--p-detect-prior from-stationary needs --survey SURVEY.toml (its images, "
-            "cameras and mesh reproject the stationary targets into the raw images)"
-        )
-    if not from_stationary and (stationary is not None or stationary_label is not None):
-        given = "--stationary" if stationary is not None else "--stationary-label"
-        raise ReefcensusError(f"{given} is read only with --p-detect-prior from-stationary")
-    if not 0 < stationary_weight <= 1:
-        raise ReefcensusError(f"--stationary-weight: expected 0 < w <= 1, got {stationary_weight}")
-    if not stationary_match_px > 0:
-        raise ReefcensusError(f"--stationary-match-px: expected > 0, got {stationary_match_px}")
     label_of_targets = stationary_label or "urchin"
 
-    notes: list[str] = []  # said on stderr once every input has been checked
-    defaults = {"sigma2_m2_per_s": 0.0094, "footprint_area_m2": 1.6 * 1.3, "density_per_m2": 0.03}
-    foot = None
-    if preset is not None:
-        from reefcensus.simulate.pointprocess import (
-            PRESETS,
-            simulate_point_process,
-            table51_detections,
-        )
-
-        if preset not in PRESETS:
-            raise ReefcensusError(f"unknown preset {preset!r}; choose one of {sorted(PRESETS)}")
-        cfg = PRESETS[preset]
-        sim = simulate_point_process(preset, seed=seed)
-        table = table51_detections() if preset == "table5.1" else sim.detections
-        foot = sim.footprints if preset != "table5.1" else None
-        if preset != "table5.1":
-            true_n = int(table.loc[table["individual_id"] >= 0, "individual_id"].nunique())
-            notes.append(
-                f"simulated {preset} survey (seed {seed}): {len(table)} detections, "
-                f"{true_n} individuals detected at least once (the truth)"
-            )
-        area = cfg.region_x_m * cfg.region_y_m
-        defaults = {
-            "sigma2_m2_per_s": cfg.sigma2_m2_per_s,
-            "footprint_area_m2": cfg.footprint_x_m * cfg.footprint_y_m,
-            # the preset's nominal density: never the simulation's own count
-            "density_per_m2": cfg.density_per_m2 or (cfg.n_individuals or 1) / area,
-            "localisation_sd_m": max(cfg.localisation_noise_m, 0.01),
-        }
-    elif localised is not None:
-        table = _read_table(localised)
-    else:
-        raise ReefcensusError("give a localised table or --preset")
+    # said on stderr once every input has been checked
+    table, foot, defaults, notes = _input_table(preset, seed, localised)
     if footprints is not None:
         if not footprints.is_file():
             raise ReefcensusError(f"{footprints}: footprints file not found")
@@ -478,48 +638,19 @@ def aggregate(
         "unique": {},
     }
     if bayes:
-        from reefcensus.aggregate.bayes import Priors
-
-        prior_kw: dict[str, Any] = {
-            "p_detect": p_detect,
-            "false_alarms_per_image": false_alarms,
-        }
-        if pd_prior:
-            prior_kw["p_detect_beta"] = pd_prior
-        if fa_prior and not from_verdicts:
-            prior_kw["false_alarms_gamma"] = fa_prior
-        label_priors: dict[str, Any] = {}
-        if from_verdicts:
-            assert verdicts is not None and foot is not None  # checked above
-            label_priors, fa_found = _verdict_priors(table, verdicts, len(foot), Priors(**prior_kw))
-            for label, prior in fa_found.items():
-                notes.append(_prior_note(prior, label))
-                derived.setdefault(label, {})["false_alarm_prior"] = prior.record(
-                    "verification verdicts"
-                )
-        if scores_from_verdicts:
-            from dataclasses import replace
-
-            assert verdicts is not None  # checked above
-            base = Priors(**prior_kw)
-            from reefcensus.aggregate.evidence import score_models_from_annotations
-
-            models = score_models_from_annotations(table, verdicts, field="--scores-from-verdicts")
-            for label, score_model in models.items():
-                label_priors[label] = replace(
-                    label_priors.get(label, base), score_model=score_model
-                )
-                notes.append(_score_note(score_model, label))
-                derived.setdefault(label, {})["score_model"] = score_model.record()
-        by_method["bayes"] = {
-            "model": model,
-            "footprints": foot,
-            "priors": Priors(**prior_kw),
-            "label_priors": label_priors,
-            "sweeps": sweeps,
-            "seed": seed,
-            "posterior": posterior,
-        }
+        by_method["bayes"] = _bayes_options(
+            table,
+            foot,
+            model,
+            pd_prior=pd_prior,
+            fa_prior=fa_prior,
+            p_detect=p_detect,
+            false_alarms=false_alarms,
+            verdicts=verdicts,
+            scores_from_verdicts=scores_from_verdicts,
+            notes=notes,
+            derived=derived,
+        ) | {"sweeps": sweeps, "seed": seed, "posterior": posterior}
     for note in notes:
         err.print(note, highlight=False, soft_wrap=True)
     result = run_aggregate(table, method, **by_method.get(method, {}))
@@ -539,30 +670,7 @@ def aggregate(
             entry["p_detect_prior"] = pd_record
         entry.update(derived.get(label, {}))
     if output is not None:
-        from reefcensus.crs import local_crs, parse_crs
-        from reefcensus.report.writers import write_geopackage
-
-        crs_text = crs
-        if crs_text is None and localised is not None and localised.suffix.lower() == ".gpkg":
-            import pyogrio
-
-            crs_text = pyogrio.read_info(localised)["crs"]
-        if crs_text is None:
-            err.print(
-                "no --crs given: individuals are written in a local frame at (0, 0)",
-                highlight=False,
-            )
-        crs_obj = parse_crs(crs_text) if crs_text else local_crs(0.0, 0.0)
-        ind = result.individuals.drop(columns="track")
-        write_geopackage(ind, output, "individuals", crs_obj)
-        result.hypotheses.to_csv(output.with_name(output.stem + "_hypotheses.csv"), index=False)
-        result.assignments.to_csv(output.with_name(output.stem + "_assignments.csv"), index=False)
-        result.rejected.to_csv(output.with_name(output.stem + "_rejected.csv"), index=False)
-        out["outputs"] = {"individuals": str(output)}
-        if result.abundance_pmf is not None:
-            pmf_path = output.with_name(output.stem + "_abundance_pmf.csv")
-            result.abundance_pmf.to_csv(pmf_path, index=False)
-            out["outputs"]["abundance_pmf"] = str(pmf_path)
+        out["outputs"] = _write_outputs(result, output, crs, localised)
     if plot is not None:
         if bayes and result.abundance_pmf is not None:
             from reefcensus.report.figures import plot_abundance_posterior
@@ -572,40 +680,5 @@ def aggregate(
             from reefcensus.report.figures import plot_hypotheses
 
             out["plot"] = str(plot_hypotheses(h, plot))
-    lines = [
-        f"{summary['method']}: {summary['abundance']} individuals from {summary['detections']} "
-        f"detections ({summary['rejected']} rejected), {summary['groups']} groups, "
-        f"{summary['hypotheses']} hypotheses"
-    ]
-    if bayes:
-        m = result.meta
-        interval = (
-            f"95 % {m['abundance_low_95']}-{m['abundance_high_95']}"
-            if m.get("abundance_low_95") is not None
-            else "no interval: --no-posterior"
-        )
-        lines = [
-            f"bayes: abundance {m['abundance_mean']:.1f} (median {m['abundance_median']}, "
-            f"{interval}, MAP "
-            f"{m['abundance_map']}) from {summary['detections'] + summary['rejected']} "
-            f"detections ({summary['rejected']} judged false alarms)"
-        ]
-        for label, v in m["labels"].items():
-            head = (
-                f"  {label}: {v['abundance_mean']:.1f} (95 % {v['abundance_low_95']}-"
-                f"{v['abundance_high_95']})"
-                if v["posterior"]
-                else f"  {label}: {v['abundance_mean']:.0f} (MAP)"
-            )
-            lines.append(
-                f"{head}; P_D {v['p_detect_mean']:.2f} "
-                f"({v['p_detect_95'][0]:.2f}-{v['p_detect_95'][1]:.2f}), false alarms per "
-                f"image {v['false_alarms_per_image_mean']:.3f} "
-                f"({v['false_alarms_per_image_95'][0]:.3f}-"
-                f"{v['false_alarms_per_image_95'][1]:.3f}), "
-                f"density {v['density_per_m2_mean']:.3f} m^-2"
-            )
-    elif "abundance_low_95" in result.meta:
-        m = result.meta
-        lines.append(f"  95 % interval {m['abundance_low_95']}-{m['abundance_high_95']}")
+    lines = _summary_lines(summary, result.meta, bayes)
     _emit(out, as_json, lines)
