@@ -68,6 +68,18 @@ pre{overflow-x:auto;background:#f6f6f6;padding:0.6em;font-size:0.85em}
 .caveat{background:#fff8e5}"""
 
 
+def _prior_text(family: str, given, derived: dict | None) -> str:
+    """A bayes prior as the report says it: the numbers given, or the prior derived from the
+    survey's evidence (``derived``: its record in run.json) with where it came from."""
+    if isinstance(given, str):
+        if derived:
+            params = derived.get("beta") or derived.get("gamma") or []
+            nums = ", ".join(f"{v:.4g}" for v in params)
+            return f"prior {family}({nums}) {given} ({derived.get('from', '')})"
+        return f"prior {given}"
+    return f"prior {family}{tuple(given)}"
+
+
 def _e(v: Any) -> str:
     return html.escape(str(v))
 
@@ -802,16 +814,27 @@ def _methods_html(out: Path, survey, record: dict, facts: dict, base: Path | Non
                 + (
                     f"fixed {fixed_pd:g}"
                     if fixed_pd
-                    else f"prior Beta{tuple(ac['p_detect_prior'])}"
+                    else _prior_text("Beta", ac["p_detect_prior"], s.get("p_detect_prior"))
                 )
                 + ", false alarms per image "
                 + (
                     f"fixed {fixed_fa:g}"
                     if fixed_fa is not None
-                    else f"prior Gamma(shape, rate){tuple(ac['false_alarm_prior'])}"
+                    else _prior_text(
+                        "Gamma(shape, rate)", ac["false_alarm_prior"], s.get("false_alarm_prior")
+                    )
                 )
                 + f", sweeps {ac.get('sweeps') or 'default'}, seed {record.get('seed')}"
             )
+            if s.get("score_model"):
+                sm = s["score_model"]
+                text += (
+                    ", detector scores weighed by the score distributions of the verified "
+                    f"detections ({sm['verified_true']} true: Beta"
+                    f"({sm['true_beta'][0]:.2f}, {sm['true_beta'][1]:.2f}); "
+                    f"{sm['verified_false']} false: Beta({sm['false_beta'][0]:.2f}, "
+                    f"{sm['false_beta'][1]:.2f}))"
+                )
             if "p_detect_mean" in s:
                 lo, hi = s["p_detect_95"]
                 flo, fhi = s["false_alarms_per_image_95"]
