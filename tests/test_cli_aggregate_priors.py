@@ -326,3 +326,53 @@ def test_scores_from_verdicts_fit_the_verified_detections_scores(lobsters, tmp_p
         ),
         "--scores-from-verdicts",
     )
+
+
+def test_pipeline_scores_from_verdicts_is_the_commands(world, tmp_path):
+    """``[aggregate] scores_from_verdicts = true``: the pipeline's aggregation fits the same
+    score model as the command to the same localised lobsters (the survey's true ones, scored
+    Beta(5, 2), and copies 5 m away as false alarms, scored Beta(2, 3)) and the same
+    verdicts, and records it for the label."""
+    from reefcensus.annotate.store import AnnotationStore
+    from reefcensus.pipeline.aggregation import aggregate_by_label
+    from reefcensus.pipeline.run import AggregateSection
+    from reefcensus.survey import load_survey
+
+    survey_toml = Path(world["outputs"]["survey"])
+    loc, _, _ = _pipeline_tables(world, tmp_path, keep_urchins=0.0)
+    rng = np.random.default_rng(4)
+    lob = loc[loc["label"] == "lobster"].copy()
+    lob["score"] = rng.beta(5, 2, len(lob))
+    fake = lob.iloc[:10].assign(x=lambda d: d["x"] + 5.0, score=rng.beta(2, 3, 10))
+    fake["detection_id"] = loc["detection_id"].max() + 1 + np.arange(10)
+    table = pd.concat([lob, fake], ignore_index=True)
+    table.to_csv(tmp_path / "lobsters.csv", index=False)
+    store = AnnotationStore(tmp_path / "v.json", {"img1": (640, 480)}, ["lobster"])
+    verified = [(int(i), "true") for i in lob["detection_id"][:12]]
+    verified += [(int(i), "false") for i in fake["detection_id"][:8]]
+    for k, (i, verdict) in enumerate(verified):
+        a = store.add(
+            {"image_id": "img1", "label": "lobster", "u": 5.0 + k, "v": 5.0, "detection_id": i}
+        )
+        store.update(a["id"], {"verdict": verdict})
+    run_dir = tmp_path / "run"
+    run_dir.mkdir()
+    ac = AggregateSection(scores_from_verdicts=True, verdicts=tmp_path / "v.json", sweeps=200)
+    piped = aggregate_by_label(table, load_survey(survey_toml), ac, run_dir, seed=0)
+    expected = json.loads(json.dumps(piped["by_label"]["lobster"]["score_model"]))
+    assert expected["verified_true"] == 12 and expected["verified_false"] == 8
+    pd.read_parquet(run_dir / "footprints.parquet").to_csv(tmp_path / "foot.csv", index=False)
+    r = run(
+        "aggregate",
+        tmp_path / "lobsters.csv",
+        "--footprints",
+        tmp_path / "foot.csv",
+        "--verdicts",
+        tmp_path / "v.json",
+        "--scores-from-verdicts",
+        "--sweeps",
+        200,
+        "--json",
+    )
+    assert r.exit_code == 0, r.output
+    assert json.loads(r.stdout)["labels"]["lobster"]["score_model"] == expected
