@@ -99,10 +99,10 @@ def _run_chain(w, *, fixed_gi=-1, fixed_lam=-1.0, sweeps=40_000, seed=1):
         in_src,
         in_lid,
         w["birth_base"],
-        w["ds"],
-        w["before"],
-        w["after"],
-        w["between"],
+        w["ds"][None],
+        w["before"][None],
+        w["after"][None],
+        w["between"][None],
         P_DETECT_GRID,
         30.0,
         2.0,
@@ -120,17 +120,20 @@ def _run_chain(w, *, fixed_gi=-1, fixed_lam=-1.0, sweeps=40_000, seed=1):
         sweeps,
         1000,
         seed,
-        np.zeros(0),  # the density is not learnt here
+        np.zeros((1, 0)),  # the density is not learnt here
         1.0,
         1.0,
         1.0,
+        np.zeros(1),  # σ² known: one grid point
+        0,
+        0,
     )
 
 
 def test_sampler_matches_brute_force_with_parameters_learnt():
     w = _tiny()
     truth = _brute_force_pmf(w, 30.0, (2.0, 2.0), (1.5, 10.0))
-    k, _, lam, _, _ = _run_chain(w)
+    k, _, lam, _, _, _ = _run_chain(w)
     got = np.bincount(k, minlength=6)[:6] / len(k)
     np.testing.assert_allclose(got, truth, atol=0.015)
     assert lam.std() > 0  # λ was sampled, not fixed
@@ -154,9 +157,65 @@ def test_sampler_matches_brute_force_with_parameters_fixed():
         )
         pmf[int(starts.sum())] += math.exp(s)
     pmf /= pmf.sum()
-    k, gs, lams, _, _ = _run_chain(w, fixed_gi=gi, fixed_lam=lam)
+    k, gs, lams, _, _, _ = _run_chain(w, fixed_gi=gi, fixed_lam=lam)
     np.testing.assert_allclose(np.bincount(k, minlength=6)[:6] / len(k), pmf, atol=0.015)
     assert (gs == gi).all() and (lams == lam).all()
+
+
+def test_sampler_matches_brute_force_with_sigma2_learnt_on_its_grid():
+    """σ² on a grid of 3 (each value its own link scores and miss terms, a flat prior): the
+    chain's abundance and σ² marginals are the enumeration's, with P_D and λ learnt."""
+    ws = [_tiny(seed=s) for s in (5, 6, 7)]
+    stack = {key: np.stack([w[key] for w in ws]) for key in ("ds", "before", "after", "between")}
+    pmfs = []
+    for w in ws:  # each σ²: the same birth weights, its own link scores and miss terms
+        pmfs.append(
+            _brute_force_pmf({**w, "birth_base": ws[0]["birth_base"]}, 30.0, (2, 2), (1.5, 10))
+        )
+    # the enumeration's evidence per σ² (unnormalised): recompute with the normaliser kept
+    evid = np.array([_brute_force_evidence({**w, "birth_base": ws[0]["birth_base"]}) for w in ws])
+    p_sig = evid / evid.sum()
+    truth = sum(p * pmf for p, pmf in zip(p_sig, pmfs, strict=True))
+    n = 5
+    out_ptr, in_ptr, in_src, in_lid = _csr(n, SRC, DST)
+    succ = np.full(n, -1, dtype=np.int64)
+    k, _, _, _, _, si = sampler.gibbs(
+        out_ptr, DST, in_ptr, in_src, in_lid, ws[0]["birth_base"], stack["ds"],
+        stack["before"], stack["after"], stack["between"], P_DETECT_GRID, 30.0, 2.0, 2.0,
+        1.5, 10.0, -1, -1.0, succ, succ.copy(), succ.copy(), np.zeros(n, dtype=bool), 25,
+        0.1, 60_000, 1000, 2, np.zeros((3, 0)), 1.0, 1.0, 1.0, np.zeros(3), -1, 1,
+    )  # fmt: skip
+    np.testing.assert_allclose(np.bincount(k, minlength=6)[:6] / len(k), truth, atol=0.015)
+    np.testing.assert_allclose(np.bincount(si, minlength=3) / len(si), p_sig, atol=0.015)
+    assert p_sig.min() > 0.05  # a real choice between the three
+
+
+def _brute_force_evidence(w, n_images=30.0, pd_beta=(2, 2), fa_gamma=(1.5, 10)):
+    """Σ over every association and the P_D grid (λ integrated) of the unnormalised
+    posterior: the marginal likelihood of one σ²'s weights."""
+    n = 5
+    a, b = pd_beta
+    shape, rate = fa_gamma
+    g = P_DETECT_GRID
+    log_prior_g = (a - 1) * np.log(g) + (b - 1) * np.log(1 - g)
+    total = -np.inf
+    for succ, chosen, alarm in _states(n, SRC, DST):
+        has_pred = np.zeros(n, dtype=bool)
+        has_pred[succ[succ >= 0]] = True
+        real = ~alarm
+        starts, ends = real & ~has_pred, real & (succ < 0)
+        n_real, F = int(real.sum()), int(alarm.sum())
+        s0 = (
+            w["birth_base"][starts].sum()
+            + w["ds"][chosen].sum()
+            + n_real * np.log(g)
+            + w["before"][starts].sum(axis=0)
+            + w["after"][ends].sum(axis=0)
+            + w["between"][chosen].sum(axis=0)
+        )
+        lam_part = gammaln(shape + F) - (shape + F) * np.log(rate + n_images)
+        total = np.logaddexp(total, np.logaddexp.reduce(log_prior_g + s0) + lam_part)
+    return math.exp(total)
 
 
 @pytest.mark.parametrize("seed", range(6))

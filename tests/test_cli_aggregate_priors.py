@@ -376,3 +376,21 @@ def test_pipeline_scores_from_verdicts_is_the_commands(world, tmp_path):
     )
     assert r.exit_code == 0, r.output
     assert json.loads(r.stdout)["labels"]["lobster"]["score_model"] == expected
+
+
+def test_density_known_and_sigma2_learnt_from_the_command_line():
+    """``--no-learn-density`` takes ``--density`` as known (it was not passed on before), and
+    ``--learn-sigma2`` learns σ² on its grid around ``--sigma2``: given half the preset's true
+    σ² (0.0094), the posterior moves towards the truth."""
+    base = ["aggregate", "--preset", "lobster", "--seed", 4, "--sweeps", 300, "--json"]
+    r = run(*base, "--no-learn-density", "--density", 0.05)
+    assert r.exit_code == 0, r.output
+    lab = json.loads(r.stdout)["labels"]["individual"]
+    assert lab["density_per_m2_mean"] == pytest.approx(0.05)
+    assert "sigma2_m2_per_s_mean" not in lab
+    r = run(*base, "--learn-sigma2", "--sigma2", 0.0047)
+    assert r.exit_code == 0, r.output
+    lab = json.loads(r.stdout)["labels"]["individual"]
+    lo, hi = lab["sigma2_m2_per_s_95"]
+    assert 0.0047 < lab["sigma2_m2_per_s_mean"] and lo <= 0.0094 <= hi * 1.0001
+    assert lab["priors"]["sigma2_factors"][0] == pytest.approx(0.25)

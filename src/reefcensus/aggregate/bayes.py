@@ -10,6 +10,8 @@ as the movement model):
   with Gaussian error ``localisation_sd_m``;
 - each image adds Poisson(``λ``) false alarms, uniform over its footprint;
 - priors: ``P_D ~ Beta(a, b)`` (on a fine grid), ``λ ~ Gamma(shape, rate)`` per image;
+- optionally ``σ²`` too, on a log-spaced grid around the given one (``Priors.learn_sigma2``:
+  the link scores and miss terms computed for each grid value, a griddy Gibbs draw);
 - optionally the detector's scores: a detection of score ``s`` is ``f_true(s) / f_false(s)``
   times as likely real as false (``Priors.score_model``, fitted to verified detections,
   :mod:`.evidence`), a factor on every detection the association calls real.
@@ -71,6 +73,11 @@ class Priors:
     #: nominal density); False: the nominal density is taken as known
     learn_density: bool = True
     density_shape: float = 4.0
+    #: learn the walk's σ² too, on a grid of ``sigma2_factors`` times the model's σ² (a flat
+    #: prior on the grid; the missed-detection terms are computed for each value: that many
+    #: times the time and memory of those terms)
+    learn_sigma2: bool = False
+    sigma2_factors: tuple[float, ...] = tuple(float(2 ** (k / 2)) for k in range(-4, 5))
     #: the detector's score distributions of true and false detections
     #: (:class:`~reefcensus.aggregate.evidence.ScoreModel`, e.g. from verified detections):
     #: each detection the method calls real is weighed by its score's likelihood ratio; None:
@@ -94,6 +101,17 @@ class LabelPosterior:
     map_score: float  # its score
     map_abundance: int  # individuals in the unconstrained MAP
     sampled: bool = True  # False: the MAP alone (no chain, no interval)
+    #: σ² (m² s^-1) per kept sweep: the model's alone unless learnt
+    sigma2_samples: np.ndarray | None = None
+
+    def _sigma2_summary(self) -> dict[str, Any]:
+        if self.sigma2_samples is None:  # σ² given, not learnt
+            return {}
+        v = self.sigma2_samples
+        return {
+            "sigma2_m2_per_s_mean": float(v.mean()),
+            "sigma2_m2_per_s_95": [float(q) for q in np.quantile(v, [0.025, 0.975])],
+        }
 
     def pmf(self) -> tuple[int, np.ndarray]:
         s = self.abundance_samples
@@ -129,6 +147,7 @@ class LabelPosterior:
             "density_per_m2_95": [
                 float(v) for v in np.quantile(self.density_samples, [0.025, 0.975])
             ],
+            **self._sigma2_summary(),
             "samples": len(self.abundance_samples),
         }
 
@@ -427,10 +446,21 @@ def label_posterior(
     x = det["x"].to_numpy(float)
     y = det["y"].to_numpy(float)
     img_t, boxes = _footprint_arrays(footprints)
-    links = gated_links(det, model)
-    src, dst, ds = links.src.astype(np.int64), links.dst.astype(np.int64), links.ds
+    # σ² on its grid (learnt), or the model's alone; the links are gated with the widest
+    sig_grid = np.array([model.sigma2_m2_per_s])
+    if priors.learn_sigma2 and sample:
+        sig_grid = model.sigma2_m2_per_s * np.asarray(priors.sigma2_factors, dtype=float)
+    models = [replace(model, sigma2_m2_per_s=float(v)) for v in sig_grid]
+    links = gated_links(det, models[int(np.argmax(sig_grid))])
+    src, dst = links.src.astype(np.int64), links.dst.astype(np.int64)
     score_ratio = _score_log_ratio(det, priors)  # 0 without a score model
-    ds = ds + score_ratio[dst]  # a link makes its detection real
+    if len(sig_grid) == 1:
+        ds_all = links.ds[None, :]
+    else:
+        ds_all = np.stack(
+            [m.link(t[dst] - t[src], x[dst] - x[src], y[dst] - y[src])[0] for m in models]
+        )
+    ds_all = ds_all + score_ratio[dst]  # a link makes its detection real
     grid = P_DETECT_GRID
     a, b = priors.p_detect_beta
     shape, rate = priors.false_alarms_gamma
@@ -443,35 +473,40 @@ def label_posterior(
     # the miss terms on the whole P_D grid for the chain; at the one fixed P_D without it
     # (each grid point's column is computed alone: the same numbers either way)
     columns = np.arange(len(grid)) if sample else np.array([gi0])
-    before, after, between = sampler.miss_terms(
-        t,
-        x,
-        y,
-        img_t,
-        boxes,
-        src,
-        dst,
-        model.sigma2_m2_per_s,
-        model.localisation_sd_m,
-        horizon_s,
-        grid[columns],
-        int(n_paths),
-        int(seed),
-        float(p_simulate),
-    )
+    terms = [
+        sampler.miss_terms(
+            t,
+            x,
+            y,
+            img_t,
+            boxes,
+            src,
+            dst,
+            float(v),
+            model.localisation_sd_m,
+            horizon_s,
+            grid[columns],
+            int(n_paths),
+            int(seed),
+            float(p_simulate),
+        )
+        for v in sig_grid
+    ]
+    before, after, between = (np.stack([tm[i] for tm in terms]) for i in range(3))
+    del terms
     rho = np.full(n, model.density_per_m2) if birth_density is None else np.asarray(birth_density)
     birth_base = np.log(rho * model.footprint_area_m2) + score_ratio  # so does a start
     rho_ref = float(model.density_per_m2)
 
-    def weights(p_detect: float, gi: int, lam: float, rho: float):
+    def weights(p_detect: float, gi: int, lam: float, rho: float, si: int = 0):
         """Birth, end and link log-weights (the sampler's B, E, L) at these parameters; the
-        miss terms are those of grid point ``gi``."""
+        miss terms are those of P_D grid point ``gi`` and σ² grid point ``si``."""
         lpd, llam = np.log(p_detect), np.log(lam)
         col = int(np.flatnonzero(columns == gi)[0])
         return (
-            birth_base + np.log(rho / rho_ref) + lpd - llam + before[:, col],
-            after[:, col].astype(float),
-            ds + lpd - llam + between[:, col],
+            birth_base + np.log(rho / rho_ref) + lpd - llam + before[si, :, col],
+            after[si, :, col].astype(float),
+            ds_all[si] + lpd - llam + between[si, :, col],
         )
 
     if not sample:  # the MAP association at the fixed parameters alone
@@ -492,7 +527,8 @@ def label_posterior(
             sampled=False,
         )
     out_ptr, in_ptr, in_src, in_lid = _csr(n, src, dst)
-    birth, end, link = weights(grid[gi0], gi0, lam0, rho_ref)
+    si0 = int(np.argmin(np.abs(np.log(sig_grid / model.sigma2_m2_per_s))))  # the given σ²
+    birth, end, link = weights(grid[gi0], gi0, lam0, rho_ref, si0)
     succ, alarm, _ = map_sparse(n, src, dst, link, birth, end)
     pred = np.full(n, -1, dtype=np.int64)
     pred[succ[succ >= 0]] = np.flatnonzero(succ >= 0)
@@ -502,29 +538,34 @@ def label_posterior(
         # index of each chosen link in the (src, dst)-sorted link arrays
         key = src * (n + 1) + dst
         succ_link[has] = np.searchsorted(key, np.flatnonzero(has) * (n + 1) + succ[has])
-    aeff = np.zeros(0)
+    aeff = np.zeros((len(sig_grid), 0))
     if priors.learn_density and len(img_t):
         # A_eff(P_D) from the first 5,000 images, scaled to all (a survey of similar legs)
         w = min(len(img_t), 5000)
         span = max(float(img_t[w - 1] - img_t[0]), 1.0)
-        margin = min(3.0 * np.sqrt(model.sigma2_m2_per_s * span), 10.0)
-        aeff = sampler.effective_area(
-            img_t[:w],
-            tuple(b[:w] for b in boxes),
-            model.sigma2_m2_per_s,
-            grid,
-            4096,
-            int(seed),
-            margin,
-        ) * (len(img_t) / w)
-    k_s, g_s, lam_s, real_count, rho_s = sampler.gibbs(
+        aeff = np.stack(
+            [
+                sampler.effective_area(
+                    img_t[:w],
+                    tuple(b[:w] for b in boxes),
+                    float(v),
+                    grid,
+                    4096,
+                    int(seed),
+                    min(3.0 * np.sqrt(v * span), 10.0),
+                )
+                * (len(img_t) / w)
+                for v in sig_grid
+            ]
+        )
+    k_s, g_s, lam_s, real_count, rho_s, s_s = sampler.gibbs(
         out_ptr,
         dst,
         in_ptr,
         in_src,
         in_lid,
         birth_base,
-        ds,
+        ds_all,
         before,
         after,
         between,
@@ -549,13 +590,18 @@ def label_posterior(
         float(priors.density_shape),
         float(priors.density_shape) / rho_ref,
         rho_ref,
+        np.zeros(len(sig_grid)),  # flat on the (log-spaced) σ² grid
+        -1 if len(sig_grid) > 1 else 0,
+        si0,
     )
     kept = max(sweeps - burn_in, 1)
     rho_mean = float(rho_s.mean()) if len(rho_s) else rho_ref
     p_mean = float(grid[g_s].mean()) if len(g_s) else float(grid[gi0])
     lam_mean = float(lam_s.mean()) if len(lam_s) else lam0
     gi_mean = int(np.argmin(np.abs(grid - p_mean)))
-    birth, end, link = weights(p_mean, gi_mean, lam_mean, rho_mean)
+    sig_s = sig_grid[s_s] if len(s_s) else sig_grid[[si0]]
+    si_mean = int(np.argmin(np.abs(np.log(sig_grid) - np.log(sig_s).mean())))
+    birth, end, link = weights(p_mean, gi_mean, lam_mean, rho_mean, si_mean)
     # the MAP association at the posterior mean of the parameters ...
     map_succ, map_alarm, score = map_sparse(n, src, dst, link, birth, end)
     map_count = count_tracks(map_succ, map_alarm)
@@ -574,6 +620,7 @@ def label_posterior(
         p_detect_samples=grid[g_s],
         false_alarm_samples=lam_s,
         density_samples=rho_s if len(rho_s) else np.array([rho_ref]),
+        sigma2_samples=sig_s if len(sig_grid) > 1 else None,
         p_real=real_count / kept,
         successor=succ_k,
         false_alarm=alarm_k,
@@ -589,6 +636,7 @@ def _priors_record(priors: Priors) -> dict[str, Any]:
         "p_detect_fixed": priors.p_detect,
         "false_alarms_fixed": priors.false_alarms_per_image,
         "score_model": None if priors.score_model is None else priors.score_model.record(),
+        "sigma2_factors": list(priors.sigma2_factors) if priors.learn_sigma2 else None,
     }
 
 
@@ -669,8 +717,13 @@ def aggregate_bayes(
                 given,
                 p_detect=float(learnt.p_detect_samples.mean()),
                 false_alarms_per_image=float(learnt.false_alarm_samples.mean()),
+                learn_sigma2=False,
             )
             label_model = replace(model, density_per_m2=float(learnt.density_samples.mean()))
+            if learnt.sigma2_samples is not None:  # σ² learnt too: its posterior mean
+                label_model = replace(
+                    label_model, sigma2_m2_per_s=float(learnt.sigma2_samples.mean())
+                )
         post = label_posterior(
             sub,
             footprints,

@@ -253,6 +253,7 @@ CALIBRATION_METHODS = (
     "bayes",
     "bayes-urchins",
     "bayes-evidence",
+    "bayes-evidence-sigma2",
     "stonesoup",
 )
 
@@ -260,6 +261,7 @@ CALIBRATION_METHODS = (
 EVIDENCE_METHODS = {
     "bayes-urchins": "bayes (P_D prior from 100 urchins' views)",
     "bayes-evidence": "bayes (urchins' P_D prior, 40 verified: λ prior and scores)",
+    "bayes-evidence-sigma2": "bayes (the survey's evidence, and σ² learnt)",
 }
 
 
@@ -443,11 +445,12 @@ def calibration(
                     },
                 )
             )
-        evidence_methods = [m for m in ("bayes-urchins", "bayes-evidence") if m in methods]
-        for name in evidence_methods:
+        for name in [m for m in EVIDENCE_METHODS if m in methods]:
             from reefcensus.aggregate.bayes import Priors
 
-            priors = evidence_priors(sim, seed, verified=40 if name == "bayes-evidence" else 0)
+            priors = evidence_priors(sim, seed, verified=0 if name == "bayes-urchins" else 40)
+            if name == "bayes-evidence-sigma2":
+                priors["learn_sigma2"] = True
             bu = aggregate(
                 det,
                 "bayes",
@@ -468,6 +471,7 @@ def calibration(
                     {
                         "p_detect_learnt": lab.get("p_detect_mean", np.nan),
                         "false_alarms_learnt": lab.get("false_alarms_per_image_mean", np.nan),
+                        "sigma2_learnt": lab.get("sigma2_m2_per_s_mean", np.nan),
                         "abundance_map": bu.meta["abundance_map"],
                     },
                 )

@@ -506,20 +506,32 @@ def gibbs(
     rho_shape,
     rho_rate,
     rho_ref,
+    sig_log_prior,
+    fixed_si,
+    si,
 ):
     """Run the chain in place from the given state; returns ``(K per kept sweep, P_D index
-    per kept sweep, λ per kept sweep, times each detection was real, ρ per kept sweep)``.
+    per kept sweep, λ per kept sweep, times each detection was real, ρ per kept sweep, σ²
+    index per kept sweep)``.
 
-    ``aeff`` (G,): the effective sampled area ``A_eff(P_D)`` (m²) on the grid, to learn the
+    The walk's σ² is on a grid of ``S`` values too: ``ds`` (S, L), ``before`` and ``after``
+    (S, n, G), ``between`` (S, L, G) and ``aeff`` (S, G) are given for each, with the prior
+    ``sig_log_prior`` (S,); ``fixed_si`` >= 0 fixes it (S = 1: σ² known).
+
+    ``aeff``: the effective sampled area ``A_eff(P_D)`` (m²) on the grid, to learn the
     density ``ρ`` (Gamma(``rho_shape``, ``rho_rate``) prior; the Poisson process gives
-    ``ρ^K exp(-ρ A_eff(P_D))``); empty: ``ρ`` stays ``rho_ref``, the density ``birth_base``
-    was computed with."""
+    ``ρ^K exp(-ρ A_eff(P_D))``); with no columns: ``ρ`` stays ``rho_ref``, the density
+    ``birth_base`` was computed with."""
     np.random.seed(seed)
-    learn_rho = aeff.shape[0] > 0
+    learn_rho = aeff.shape[1] > 0
+    S = ds.shape[0]
+    lps = np.empty(S)
+    if fixed_si >= 0:
+        si = fixed_si
     rho = rho_ref
     n = succ.shape[0]
     G = grid.shape[0]
-    L = ds.shape[0]
+    L = ds.shape[1]
     max_deg = 1
     for j in range(n):
         max_deg = max(max_deg, out_ptr[j + 1] - out_ptr[j], in_ptr[j + 1] - in_ptr[j])
@@ -533,6 +545,7 @@ def gibbs(
     g_out = np.zeros(kept, dtype=np.int64)
     lam_out = np.zeros(kept)
     rho_out = np.zeros(kept)
+    s_out = np.zeros(kept, dtype=np.int64)
     real_count = np.zeros(n, dtype=np.int64)
     lpg = np.empty(G)
     if fixed_gi >= 0:
@@ -544,10 +557,10 @@ def gibbs(
         llam = log(lam)
         lrho = log(rho / rho_ref)
         for j in range(n):
-            birth[j] = birth_base[j] + lrho + lpd - llam + before[j, gi]
-            end[j] = after[j, gi]
+            birth[j] = birth_base[j] + lrho + lpd - llam + before[si, j, gi]
+            end[j] = after[si, j, gi]
         for li in range(L):
-            link[li] = ds[li] + lpd - llam + between[li, gi]
+            link[li] = ds[si, li] + lpd - llam + between[si, li, gi]
         # forward: each detection's successor (and its false-alarm flag when it starts), in a
         # systematic scan (time order, alternating direction: every update is an exact
         # conditional draw, so any scan order keeps the posterior; this one is cache-friendly)
@@ -675,24 +688,44 @@ def gibbs(
                     continue
                 if pred[j] < 0:
                     for g in range(G):
-                        lpg[g] += before[j, g]
+                        lpg[g] += before[si, j, g]
                 if succ[j] < 0:
                     for g in range(G):
-                        lpg[g] += after[j, g]
+                        lpg[g] += after[si, j, g]
                 else:
                     li = succ_link[j]
                     for g in range(G):
-                        lpg[g] += between[li, g]
+                        lpg[g] += between[si, li, g]
             if learn_rho:  # the animals never detected: exp(-ρ A_eff(P_D))
                 for g in range(G):
-                    lpg[g] -= rho * aeff[g]
+                    lpg[g] -= rho * aeff[si, g]
             gi = _draw(lpg, G, np.random.random())
+        if fixed_si < 0 and S > 1:  # σ² on its grid, given the association, P_D and ρ
+            for q in range(S):
+                lps[q] = sig_log_prior[q]
+            for j in range(n):
+                if alarm[j]:
+                    continue
+                if pred[j] < 0:
+                    for q in range(S):
+                        lps[q] += before[q, j, gi]
+                if succ[j] < 0:
+                    for q in range(S):
+                        lps[q] += after[q, j, gi]
+                else:
+                    li = succ_link[j]
+                    for q in range(S):
+                        lps[q] += ds[q, li] + between[q, li, gi]
+            if learn_rho:
+                for q in range(S):
+                    lps[q] -= rho * aeff[q, gi]
+            si = _draw(lps, S, np.random.random())
         if learn_rho:
             k_now = 0
             for j in range(n):
                 if not alarm[j] and pred[j] < 0:
                     k_now += 1
-            rho = np.random.gamma(rho_shape + k_now, 1.0 / (rho_rate + aeff[gi]))
+            rho = np.random.gamma(rho_shape + k_now, 1.0 / (rho_rate + aeff[si, gi]))
             rho = max(rho, 1e-12)
         if sweep >= burn_in:
             s = sweep - burn_in
@@ -706,7 +739,8 @@ def gibbs(
             g_out[s] = gi
             lam_out[s] = lam
             rho_out[s] = rho
-    return k_out, g_out, lam_out, real_count, rho_out
+            s_out[s] = si
+    return k_out, g_out, lam_out, real_count, rho_out, s_out
 
 
 @nb.njit(cache=True)

@@ -204,6 +204,8 @@ def _bayes_options(
     fa_prior: Any,
     p_detect: float | None,
     false_alarms: float | None,
+    learn_density: bool,
+    learn_sigma2: bool,
     verdicts: Path | None,
     scores_from_verdicts: bool,
     notes: list[str],
@@ -219,6 +221,8 @@ def _bayes_options(
     prior_kw: dict[str, Any] = {
         "p_detect": p_detect,
         "false_alarms_per_image": false_alarms,
+        "learn_density": learn_density,
+        "learn_sigma2": learn_sigma2,
     }
     if pd_prior:
         prior_kw["p_detect_beta"] = pd_prior
@@ -352,6 +356,12 @@ def _summary_lines(summary: dict, m: dict, bayes: bool) -> list[str]:
                 f"({v['false_alarms_per_image_95'][0]:.3f}-"
                 f"{v['false_alarms_per_image_95'][1]:.3f}), "
                 f"density {v['density_per_m2_mean']:.3f} m^-2"
+                + (
+                    f", σ² {v['sigma2_m2_per_s_mean']:.4f} m^2/s "
+                    f"({v['sigma2_m2_per_s_95'][0]:.4f}-{v['sigma2_m2_per_s_95'][1]:.4f})"
+                    if "sigma2_m2_per_s_mean" in v
+                    else ""
+                )
             )
     elif "abundance_low_95" in m:
         lines.append(f"  95 % interval {m['abundance_low_95']}-{m['abundance_high_95']}")
@@ -478,10 +488,18 @@ def aggregate(
     learn_density: Annotated[
         bool,
         typer.Option(
-            help="bayes: learn the density (prior: exponential with mean --density); "
+            help="bayes: learn the density (prior: Gamma of shape 4 with mean --density); "
             "--no-learn-density takes --density as known"
         ),
     ] = True,
+    learn_sigma2: Annotated[
+        bool,
+        typer.Option(
+            help="bayes: learn the walk's σ² too, on a grid of 1/4 to 4 times --sigma2 (9 "
+            "values: 9 times the time and memory of the missed-detection terms). Use it when "
+            "σ² is not known from tagged or tracked animals"
+        ),
+    ] = False,
     posterior: Annotated[
         bool,
         typer.Option(
@@ -646,6 +664,8 @@ def aggregate(
             fa_prior=fa_prior,
             p_detect=p_detect,
             false_alarms=false_alarms,
+            learn_density=learn_density,
+            learn_sigma2=learn_sigma2,
             verdicts=verdicts,
             scores_from_verdicts=scores_from_verdicts,
             notes=notes,

@@ -124,6 +124,7 @@ def aggregate_by_label(
                     p_detect=ac.p_detect,
                     false_alarms_per_image=ac.false_alarms_per_image,
                     learn_density=ac.learn_density,
+                    learn_sigma2=ac.learn_sigma2,
                     score_model=score_model,
                 ),
                 "sweeps": ac.sweeps,
