@@ -342,7 +342,8 @@ def calibration(
     that 100 urchins seen in 3-15 images each would give, :mod:`.evidence`),
     ``bayes-evidence`` (that prior, and 40 of the survey's detections verified: the
     false-alarm prior and the score model from their verdicts, :func:`evidence_priors`; the
-    presets' scores: :data:`~reefcensus.simulate.pointprocess.DETECTOR_SCORES`) and
+    presets' scores: :data:`~reefcensus.simulate.pointprocess.DETECTOR_SCORES`),
+    ``bayes-evidence-sigma2`` (the same with σ² learnt) and
     ``stonesoup`` (Stone Soup's GM-PHD and JPDA, given the true P_D and false-alarm rate).
     One row per survey and method."""
     unknown = sorted(set(methods) - set(CALIBRATION_METHODS))

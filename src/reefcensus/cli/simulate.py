@@ -105,7 +105,7 @@ def experiment_calibration(
         typer.Option(
             help="raw, dbscan, exact, bayes, bayes-urchins (P_D prior from urchins), "
             "bayes-evidence (that, and 40 verified detections: false-alarm prior and scores), "
-            "stonesoup (comma-separated)"
+            "bayes-evidence-sigma2 (that, and σ² learnt), stonesoup (comma-separated)"
         ),
     ] = "raw,dbscan,exact,bayes",
     output: Annotated[Path, Output(help="output folder")] = Path("calibration"),
