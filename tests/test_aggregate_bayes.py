@@ -600,3 +600,57 @@ def test_a_detectors_score_moves_the_odds_of_real_by_its_likelihood_ratio():
             model=model,
             priors=Priors(score_model=model_2s),
         )
+
+
+def test_a_p_detect_range_is_sampled_on_a_fine_grid_or_else_the_whole_one():
+    """``p_detect_range``: the chain draws P_D from a fine grid over that range (a large
+    survey's P_D posterior is narrower than the coarse grid's steps; a chain on coarse steps
+    stays where it starts); a range that misses the posterior sends the chain back to the
+    whole coarse grid."""
+    from reefcensus.aggregate.bayes import P_DETECT_FINE, default_model, label_posterior
+
+    sim = simulate_point_process("lobster", seed=4)
+    det = sim.detections.sort_values("timestamp", kind="stable").reset_index(drop=True)
+    model = default_model(sigma2_m2_per_s=0.0094, footprint_area_m2=2.08, density_per_m2=0.03)
+    kw = {"model": model, "sweeps": 400, "burn_in": 100}
+    fine = label_posterior(det, sim.footprints, p_detect_range=(0.6, 0.99), **kw)
+    grid = np.round(np.linspace(0.6, 0.99, P_DETECT_FINE), 6)
+    assert set(np.unique(fine.p_detect_samples)) <= set(grid)
+    assert len(np.unique(fine.p_detect_samples)) > 3  # it moves on the fine grid
+    coarse = label_posterior(det, sim.footprints, **kw)
+    assert abs(fine.p_detect_samples.mean() - coarse.p_detect_samples.mean()) < 0.03
+    # the posterior (P_D about 0.8) is not in 0.3-0.4: the whole grid after all
+    off = label_posterior(det, sim.footprints, p_detect_range=(0.3, 0.4), **kw)
+    assert set(np.unique(off.p_detect_samples)) <= set(P_DETECT_GRID)
+    assert off.p_detect_samples.mean() > 0.6
+
+
+def test_a_label_larger_than_learn_max_is_sampled_on_the_pilots_fine_grid(monkeypatch):
+    """A label of more than ``learn_max`` detections: a pilot chain on the first ones, then
+    the whole label's chain on a fine grid over the P_D values the pilot visited; the
+    answer agrees with the whole grid's."""
+    from reefcensus.aggregate import bayes
+    from reefcensus.aggregate.bayes import default_model
+
+    ranges = []
+    real = bayes.label_posterior
+
+    def spy(*args, **kw):
+        ranges.append(kw.get("p_detect_range"))
+        return real(*args, **kw)
+
+    sim = simulate_point_process("lobster", seed=4)
+    model = default_model(sigma2_m2_per_s=0.0094, footprint_area_m2=2.08, density_per_m2=0.03)
+    kw = {"model": model, "footprints": sim.footprints, "sweeps": 400, "burn_in": 100}
+    monkeypatch.setattr(bayes, "label_posterior", spy)
+    small = aggregate(sim.detections, "bayes", learn_max=60, **kw)
+    pilot_then_whole = list(ranges)
+    whole = aggregate(sim.detections, "bayes", **kw)
+    assert pilot_then_whole[0] is None and pilot_then_whole[1] is not None
+    lo, hi = pilot_then_whole[1]
+    assert lo < 0.8 < hi  # around the true P_D
+    assert ranges[2:] == [None]  # no pilot below learn_max
+    lab_small = small.meta["labels"]["individual"]
+    lab_whole = whole.meta["labels"]["individual"]
+    assert lab_small["p_detect_mean"] == pytest.approx(lab_whole["p_detect_mean"], abs=0.03)
+    assert small.meta["abundance_mean"] == pytest.approx(whole.meta["abundance_mean"], rel=0.05)

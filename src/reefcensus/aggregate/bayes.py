@@ -42,6 +42,8 @@ from reefcensus.errors import InputError
 
 #: the P_D grid of the sampler (griddy Gibbs): 0.02 .. 0.99
 P_DETECT_GRID = np.round(np.linspace(0.02, 0.99, 50), 4)
+#: points of the fine P_D grid over a range (``p_detect_range`` of :func:`label_posterior`)
+P_DETECT_FINE = 25
 
 
 def default_model(**fields: Any) -> RandomWalkModel:
@@ -426,6 +428,7 @@ def label_posterior(
     birth_density: np.ndarray | None = None,
     label: str = "",
     sample: bool = True,
+    p_detect_range: tuple[float, float] | None = None,
 ) -> LabelPosterior:
     """Sample the posterior of one label's detections (``timestamp, x, y``; time-ordered).
 
@@ -433,7 +436,11 @@ def label_posterior(
     Carlo error of a survey's total shrinks as it grows), ``burn_in`` (default a fifth),
     ``n_paths`` simulated paths per missed-detection term (128 up to 10^4 detections, 64
     above).  ``sample=False`` (both parameters fixed in ``priors``) skips the chain: the
-    MAP association alone, without an interval."""
+    MAP association alone, without an interval.  ``p_detect_range``: the chain draws P_D
+    from a fine grid of :data:`P_DETECT_FINE` points over that range instead of the whole
+    coarse grid (a large survey's P_D posterior is narrower than the coarse grid's steps);
+    should it reach an end of the range in more than 1 % of its sweeps, it is run again on
+    the whole grid."""
     from reefcensus.aggregate import sampler
 
     n = len(det)
@@ -472,6 +479,13 @@ def label_posterior(
     lam0 = fixed_lam if fixed_lam > 0 else max(len(det) * 0.1 / max(len(img_t), 1), 1e-6)
     # the miss terms on the whole P_D grid for the chain; at the one fixed P_D without it
     # (each grid point's column is computed alone: the same numbers either way)
+    if sample and p_detect_range is not None and fixed_gi < 0:
+        # a fine grid over that range alone (the rest has no posterior mass): a large
+        # survey's P_D posterior is narrower than the whole grid's steps, and a chain on
+        # coarse steps stays where it starts
+        lo, hi = max(p_detect_range[0], 0.01), min(p_detect_range[1], 0.995)
+        grid = np.round(np.linspace(lo, hi, P_DETECT_FINE), 6)
+        gi0 = int(np.argmin(np.abs(grid - np.clip(a / (a + b), lo, hi))))
     columns = np.arange(len(grid)) if sample else np.array([gi0])
     terms = [
         sampler.miss_terms(
@@ -594,6 +608,26 @@ def label_posterior(
         -1 if len(sig_grid) > 1 else 0,
         si0,
     )
+    if p_detect_range is not None and len(grid) == P_DETECT_FINE and len(g_s):
+        # the chain reached an end of its range that is not P_D's: the range was too
+        # narrow, so the whole grid after all
+        edge = [g for g in (0, len(grid) - 1) if 0.01 < grid[g] < 0.995]
+        if any(np.mean(g_s == g) > 0.01 for g in edge):
+            return label_posterior(
+                det,
+                footprints,
+                model=model,
+                priors=priors,
+                sweeps=sweeps,
+                burn_in=burn_in,
+                horizon_s=horizon_s,
+                n_paths=n_paths,
+                p_simulate=p_simulate,
+                seed=seed,
+                birth_density=birth_density,
+                label=label,
+                sample=sample,
+            )
     kept = max(sweeps - burn_in, 1)
     rho_mean = float(rho_s.mean()) if len(rho_s) else rho_ref
     p_mean = float(grid[g_s].mean()) if len(g_s) else float(grid[gi0])
@@ -664,7 +698,10 @@ def aggregate_bayes(
 
     ``posterior=False`` (for very large surveys): P_D and false alarms are learnt by the chain
     on the first ``learn_max`` detections (in time) only, and the whole survey gets the MAP
-    association at those values, without an interval.
+    association at those values, without an interval.  With the posterior, a label of more
+    than ``learn_max`` detections is sampled on the P_D grid points near those that chain on
+    its first ``learn_max`` visited (``p_detect_range`` of :func:`label_posterior`): a tenth
+    of the memory of the missed-detection terms at 10^6 detections.
 
     ``label_priors``: the priors of single labels, in place of ``priors`` for them (e.g. a
     false-alarm prior from each label's verified detections); each label's summary in
@@ -701,10 +738,11 @@ def aggregate_bayes(
         used = given
         label_model = model
         fixed = given.p_detect is not None and given.false_alarms_per_image is not None
-        if not posterior and not fixed:
+        pilot = None  # the chain on the first learn_max detections, for a large survey
+        if not fixed and (not posterior or (len(sub) > learn_max and given.p_detect is None)):
             first = sub.iloc[:learn_max]
             t_end = float(first["timestamp"].max()) + horizon_s
-            learnt = label_posterior(
+            pilot = label_posterior(
                 first,
                 footprints[footprints["timestamp"] <= t_end],
                 model=model,
@@ -713,6 +751,17 @@ def aggregate_bayes(
                 seed=seed + i,
                 label=label,
             )
+        p_range = None
+        if posterior and pilot is not None:
+            # the whole survey's chain on a fine grid over the P_D values the pilot's chain
+            # visited, and 1.5 coarse steps on either side (its P_D posterior is narrower)
+            step = float(P_DETECT_GRID[1] - P_DETECT_GRID[0])
+            p_range = (
+                float(pilot.p_detect_samples.min()) - 1.5 * step,
+                float(pilot.p_detect_samples.max()) + 1.5 * step,
+            )
+        if not posterior and pilot is not None:
+            learnt = pilot
             used = replace(
                 given,
                 p_detect=float(learnt.p_detect_samples.mean()),
@@ -736,6 +785,7 @@ def aggregate_bayes(
             seed=seed + i,
             label=label,
             sample=posterior,
+            p_detect_range=p_range,
         )
         # the tracks of the association (false alarms are lone detections: left out)
         order, ptr = sampler.chain_order(post.successor)
