@@ -645,7 +645,7 @@ def bench_abundance() -> dict:
     """The bayes abundance posterior on tiled lobster surveys (false alarms, missed
     detections, dense groups) of 10^3..10^5 detections, against DBSCAN on the same
     detections, and the growth exponent of its time; the MAP alone (``posterior=False``) on
-    10^4..10^6, with the peak memory of each call; and the MAP at fixed parameters against
+    10^4..10^6, with the peak memory of each call; the posterior on 10^6 (last); and the MAP at fixed parameters against
     the previous implementation of it (:func:`_reference_map`) on 10^4 and 10^5 detections:
     the same association, the ratio of their times."""
     from reefcensus.aggregate import aggregate
@@ -740,6 +740,23 @@ def bench_abundance() -> dict:
         out[f"map_{n}"] = row
         del det, foot, res
     out["target_1000000_map_seconds"] = 60.0
+    # the posterior at 10^6 too: a pilot chain, then the fine P_D grid (no target), last:
+    # a call's peak memory counts what the heap kept from the calls before it
+    det, foot, tiles = tiled_lobster_survey(1_000_000)
+    res, s, cpu, peak = _call_peak_rss(
+        lambda det=det, foot=foot: aggregate(det, "bayes", model=model, footprints=foot)
+    )
+    out["bayes_1000000"] = {
+        "detections": len(det),
+        "images": len(foot),
+        "seconds": s,
+        "cpu_seconds": cpu,
+        "truth": int(det.loc[det["individual_id"] >= 0, "individual_id"].nunique()),
+        "abundance_mean": res.meta["abundance_mean"],  # type: ignore[attr-defined]
+        "interval_95": [res.meta["abundance_low_95"], res.meta["abundance_high_95"]],  # type: ignore[attr-defined]
+        "peak_rss_mb": peak,
+    }
+    del det, foot, res
     out["target_peak_rss_mb"] = 2048
     return out
 
