@@ -477,15 +477,17 @@ def label_posterior(
         fixed_lam = 1e-9
     gi0 = fixed_gi if fixed_gi >= 0 else int(np.argmin(np.abs(grid - a / (a + b))))
     lam0 = fixed_lam if fixed_lam > 0 else max(len(det) * 0.1 / max(len(img_t), 1), 1e-6)
-    # the miss terms on the whole P_D grid for the chain; at the one fixed P_D without it
-    # (each grid point's column is computed alone: the same numbers either way)
-    if sample and p_detect_range is not None and fixed_gi < 0:
+    fine = sample and p_detect_range is not None and fixed_gi < 0
+    if fine:
+        assert p_detect_range is not None
         # a fine grid over that range alone (the rest has no posterior mass): a large
         # survey's P_D posterior is narrower than the whole grid's steps, and a chain on
         # coarse steps stays where it starts
         lo, hi = max(p_detect_range[0], 0.01), min(p_detect_range[1], 0.995)
         grid = np.round(np.linspace(lo, hi, P_DETECT_FINE), 6)
         gi0 = int(np.argmin(np.abs(grid - np.clip(a / (a + b), lo, hi))))
+    # the miss terms on the whole P_D grid for the chain; at the one fixed P_D without it
+    # (each grid point's column is computed alone: the same numbers either way)
     columns = np.arange(len(grid)) if sample else np.array([gi0])
     terms = [
         sampler.miss_terms(
@@ -608,7 +610,7 @@ def label_posterior(
         -1 if len(sig_grid) > 1 else 0,
         si0,
     )
-    if p_detect_range is not None and len(grid) == P_DETECT_FINE and len(g_s):
+    if fine and len(g_s):
         # the chain reached an end of its range that is not P_D's: the range was too
         # narrow, so the whole grid after all
         edge = [g for g in (0, len(grid) - 1) if 0.01 < grid[g] < 0.995]
