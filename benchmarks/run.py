@@ -645,9 +645,9 @@ def bench_abundance() -> dict:
     """The bayes abundance posterior on tiled lobster surveys (false alarms, missed
     detections, dense groups) of 10^3..10^5 detections, against DBSCAN on the same
     detections, and the growth exponent of its time; the MAP alone (``posterior=False``) on
-    10^4..10^6, with the peak memory of each call; the posterior on 10^6 (last); and the MAP at fixed parameters against
-    the previous implementation of it (:func:`_reference_map`) on 10^4 and 10^5 detections:
-    the same association, the ratio of their times."""
+    10^4..10^6, with the peak memory of each call; the posterior on 10^6 (last); and the MAP
+    at fixed parameters against the previous implementation of it (:func:`_reference_map`) on
+    10^4 and 10^5 detections: the same association, the ratio of their times."""
     from reefcensus.aggregate import aggregate
     from reefcensus.aggregate.bayes import Priors, default_model, label_posterior, sampler_settings
 
