@@ -34,25 +34,30 @@ def one_error_line(result, *named: str) -> str:
 
 def _verdict_file(path: Path, verdicts: dict[str, list[str | None]]) -> Path:
     """An annotation file of ``reefcensus annotate --mode verify``: per label, one imported
-    detection per entry of ``verdicts[label]``, marked with that verdict (None: unverified)."""
+    detection per entry of ``verdicts[label]`` (numbered from 0 across the labels), marked
+    with that verdict (None: unverified)."""
+    rows = [(label, verdict) for label, marks in verdicts.items() for verdict in marks]
+    return _judged(path, [(label, k, verdict) for k, (label, verdict) in enumerate(rows)])
+
+
+def _judged(path: Path, rows: list[tuple[str, int, str | None]]) -> Path:
+    """An annotation file with the verdict on each ``(label, detection_id, verdict)`` (None:
+    unverified), as ``reefcensus annotate --mode verify`` saves them."""
     from reefcensus.annotate.store import AnnotationStore
 
-    store = AnnotationStore(path, {"img1": (640, 480)}, sorted(verdicts))
-    k = 0
-    for label, marks in verdicts.items():
-        for verdict in marks:
-            a = store.add(
-                {
-                    "image_id": "img1",
-                    "label": label,
-                    "u": 5.0 + k % 600,
-                    "v": 5.0,
-                    "detection_id": k,
-                }
-            )
-            if verdict is not None:
-                store.update(a["id"], {"verdict": verdict})
-            k += 1
+    store = AnnotationStore(path, {"img1": (640, 480)}, sorted({r[0] for r in rows}))
+    for k, (label, detection_id, verdict) in enumerate(rows):
+        a = store.add(
+            {
+                "image_id": "img1",
+                "label": label,
+                "u": 5.0 + k % 600,
+                "v": 5.0,
+                "detection_id": int(detection_id),
+            }
+        )
+        if verdict is not None:
+            store.update(a["id"], {"verdict": verdict})
     return path
 
 
@@ -286,18 +291,12 @@ def test_scores_from_verdicts_fit_the_verified_detections_scores(lobsters, tmp_p
     in the JSON; without --verdicts, with too few false verdicts, or with another method,
     one error line."""
     from reefcensus.aggregate.evidence import score_model_from_verdicts
-    from reefcensus.annotate.store import AnnotationStore
 
     d = lobsters["dir"]
     det = pd.read_csv(d / "loc.csv")
     sample = det.iloc[np.random.default_rng(1).choice(len(det), 40, replace=False)]
-    store = AnnotationStore(tmp_path / "v.json", {"img1": (640, 480)}, ["lobster"])
     pairs = zip(sample["detection_id"], sample["is_false_positive"], strict=True)
-    for k, (i, fa) in enumerate(pairs):
-        a = store.add(
-            {"image_id": "img1", "label": "lobster", "u": 5.0 + k, "v": 5.0, "detection_id": int(i)}
-        )
-        store.update(a["id"], {"verdict": "false" if fa else "true"})
+    _judged(tmp_path / "v.json", [("lobster", i, "false" if fa else "true") for i, fa in pairs])
     args = ["aggregate", d / "loc.csv", "--footprints", d / "foot.csv", "--sweeps", 200]
     res = run(*args, "--verdicts", tmp_path / "v.json", "--scores-from-verdicts", "--json")
     assert res.exit_code == 0, res.output
@@ -310,12 +309,7 @@ def test_scores_from_verdicts_fit_the_verified_detections_scores(lobsters, tmp_p
     assert "scores of 'lobster' from verdicts" in res.stderr
 
     one_error_line(run(*args, "--scores-from-verdicts"), "--verdicts")
-    few = AnnotationStore(tmp_path / "few.json", {"img1": (640, 480)}, ["lobster"])
-    for k, i in enumerate(sample["detection_id"][:8]):
-        a = few.add(
-            {"image_id": "img1", "label": "lobster", "u": 5.0 + k, "v": 5.0, "detection_id": int(i)}
-        )
-        few.update(a["id"], {"verdict": "true"})
+    _judged(tmp_path / "few.json", [("lobster", i, "true") for i in sample["detection_id"][:8]])
     line = one_error_line(
         run(*args, "--verdicts", tmp_path / "few.json", "--scores-from-verdicts"), "few.json"
     )
@@ -333,7 +327,6 @@ def test_pipeline_scores_from_verdicts_is_the_commands(world, tmp_path):
     score model as the command to the same localised lobsters (the survey's true ones, scored
     Beta(5, 2), and copies 5 m away as false alarms, scored Beta(2, 3)) and the same
     verdicts, and records it for the label."""
-    from reefcensus.annotate.store import AnnotationStore
     from reefcensus.pipeline.aggregation import aggregate_by_label
     from reefcensus.pipeline.run import AggregateSection
     from reefcensus.survey import load_survey
@@ -347,14 +340,9 @@ def test_pipeline_scores_from_verdicts_is_the_commands(world, tmp_path):
     fake["detection_id"] = loc["detection_id"].max() + 1 + np.arange(10)
     table = pd.concat([lob, fake], ignore_index=True)
     table.to_csv(tmp_path / "lobsters.csv", index=False)
-    store = AnnotationStore(tmp_path / "v.json", {"img1": (640, 480)}, ["lobster"])
-    verified = [(int(i), "true") for i in lob["detection_id"][:12]]
-    verified += [(int(i), "false") for i in fake["detection_id"][:8]]
-    for k, (i, verdict) in enumerate(verified):
-        a = store.add(
-            {"image_id": "img1", "label": "lobster", "u": 5.0 + k, "v": 5.0, "detection_id": i}
-        )
-        store.update(a["id"], {"verdict": verdict})
+    verified = [("lobster", i, "true") for i in lob["detection_id"][:12]]
+    verified += [("lobster", i, "false") for i in fake["detection_id"][:8]]
+    _judged(tmp_path / "v.json", verified)
     run_dir = tmp_path / "run"
     run_dir.mkdir()
     ac = AggregateSection(scores_from_verdicts=True, verdicts=tmp_path / "v.json", sweeps=200)
