@@ -58,14 +58,14 @@ def _states(n, src, dst):
             yield succ, np.array(chosen, dtype=bool), alarm
 
 
-def _brute_force_pmf(w, n_images, pd_beta, fa_gamma):
-    """P(number of tracks) with P_D (grid, Beta prior) and λ (Gamma prior) integrated out."""
+def _brute_force_states(w, n_images, pd_beta, fa_gamma):
+    """Each valid association's number of tracks and its log unnormalised posterior, with
+    P_D (grid, Beta prior) and λ (Gamma prior) integrated out."""
     n = 5
     a, b = pd_beta
     shape, rate = fa_gamma
     g = P_DETECT_GRID
     log_prior_g = (a - 1) * np.log(g) + (b - 1) * np.log(1 - g)
-    pmf = np.zeros(n + 1)
     for succ, chosen, alarm in _states(n, SRC, DST):
         has_pred = np.zeros(n, dtype=bool)
         has_pred[succ[succ >= 0]] = True
@@ -83,8 +83,14 @@ def _brute_force_pmf(w, n_images, pd_beta, fa_gamma):
             + w["between"][chosen].sum(axis=0)
         )
         lam_part = gammaln(shape + F) - (shape + F) * np.log(rate + n_images)
-        total = np.logaddexp.reduce(log_prior_g + s0) + lam_part
-        pmf[int(starts.sum())] += math.exp(total)
+        yield int(starts.sum()), np.logaddexp.reduce(log_prior_g + s0) + lam_part
+
+
+def _brute_force_pmf(w, n_images, pd_beta, fa_gamma):
+    """P(number of tracks) with P_D (grid, Beta prior) and λ (Gamma prior) integrated out."""
+    pmf = np.zeros(6)
+    for k, logp in _brute_force_states(w, n_images, pd_beta, fa_gamma):
+        pmf[k] += math.exp(logp)
     return pmf / pmf.sum()
 
 
@@ -193,29 +199,8 @@ def test_sampler_matches_brute_force_with_sigma2_learnt_on_its_grid():
 def _brute_force_evidence(w, n_images=30.0, pd_beta=(2, 2), fa_gamma=(1.5, 10)):
     """Σ over every association and the P_D grid (λ integrated) of the unnormalised
     posterior: the marginal likelihood of one σ²'s weights."""
-    n = 5
-    a, b = pd_beta
-    shape, rate = fa_gamma
-    g = P_DETECT_GRID
-    log_prior_g = (a - 1) * np.log(g) + (b - 1) * np.log(1 - g)
-    total = -np.inf
-    for succ, chosen, alarm in _states(n, SRC, DST):
-        has_pred = np.zeros(n, dtype=bool)
-        has_pred[succ[succ >= 0]] = True
-        real = ~alarm
-        starts, ends = real & ~has_pred, real & (succ < 0)
-        n_real, F = int(real.sum()), int(alarm.sum())
-        s0 = (
-            w["birth_base"][starts].sum()
-            + w["ds"][chosen].sum()
-            + n_real * np.log(g)
-            + w["before"][starts].sum(axis=0)
-            + w["after"][ends].sum(axis=0)
-            + w["between"][chosen].sum(axis=0)
-        )
-        lam_part = gammaln(shape + F) - (shape + F) * np.log(rate + n_images)
-        total = np.logaddexp(total, np.logaddexp.reduce(log_prior_g + s0) + lam_part)
-    return math.exp(total)
+    logs = [logp for _, logp in _brute_force_states(w, n_images, pd_beta, fa_gamma)]
+    return math.exp(np.logaddexp.reduce(logs))
 
 
 @pytest.mark.parametrize("seed", range(6))
