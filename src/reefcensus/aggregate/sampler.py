@@ -474,6 +474,34 @@ def state_score(succ, succ_link, pred, alarm, birth, end, link):
 
 
 @nb.njit(cache=True)
+def _add_track_terms(
+    out, before, after, between, link_score, with_links, alarm, pred, succ, succ_link
+):
+    """``out[c] +=`` the state's terms at each of ``C`` parameter values: ``before`` (n, C)
+    at every track start, ``after`` (n, C) at every end and ``between`` (L, C) at every
+    chosen link, plus ``link_score`` (L, C) there when ``with_links`` (the link scores
+    depend on σ², not on P_D).  False alarms add nothing."""
+    C = out.shape[0]
+    for j in range(alarm.shape[0]):
+        if alarm[j]:
+            continue
+        if pred[j] < 0:
+            for c in range(C):
+                out[c] += before[j, c]
+        if succ[j] < 0:
+            for c in range(C):
+                out[c] += after[j, c]
+        else:
+            li = succ_link[j]
+            if with_links:
+                for c in range(C):
+                    out[c] += link_score[li, c] + between[li, c]
+            else:
+                for c in range(C):
+                    out[c] += between[li, c]
+
+
+@nb.njit(cache=True)
 def gibbs(
     out_ptr,
     out_dst,
@@ -683,19 +711,9 @@ def gibbs(
                     + (pd_prior_b - 1.0) * log(1.0 - grid[g])
                     + n_real * log(grid[g])
                 )
-            for j in range(n):
-                if alarm[j]:
-                    continue
-                if pred[j] < 0:
-                    for g in range(G):
-                        lpg[g] += before[si, j, g]
-                if succ[j] < 0:
-                    for g in range(G):
-                        lpg[g] += after[si, j, g]
-                else:
-                    li = succ_link[j]
-                    for g in range(G):
-                        lpg[g] += between[si, li, g]
+            _add_track_terms(
+                lpg, before[si], after[si], between[si], ds.T, False, alarm, pred, succ, succ_link
+            )
             if learn_rho:  # the animals never detected: exp(-ρ A_eff(P_D))
                 for g in range(G):
                     lpg[g] -= rho * aeff[si, g]
@@ -703,19 +721,18 @@ def gibbs(
         if fixed_si < 0 and S > 1:  # σ² on its grid, given the association, P_D and ρ
             for q in range(S):
                 lps[q] = sig_log_prior[q]
-            for j in range(n):
-                if alarm[j]:
-                    continue
-                if pred[j] < 0:
-                    for q in range(S):
-                        lps[q] += before[q, j, gi]
-                if succ[j] < 0:
-                    for q in range(S):
-                        lps[q] += after[q, j, gi]
-                else:
-                    li = succ_link[j]
-                    for q in range(S):
-                        lps[q] += ds[q, li] + between[q, li, gi]
+            _add_track_terms(
+                lps,
+                before[:, :, gi].T,
+                after[:, :, gi].T,
+                between[:, :, gi].T,
+                ds.T,
+                True,
+                alarm,
+                pred,
+                succ,
+                succ_link,
+            )
             if learn_rho:
                 for q in range(S):
                     lps[q] -= rho * aeff[q, gi]
