@@ -253,11 +253,7 @@ def test_pipeline_p_detect_prior_from_the_mosaic_urchins(world, tmp_path):
     from reefcensus.survey import load_survey, read_annotations
 
     survey = load_survey(world["outputs"]["survey"])
-    cams = (
-        survey.cameras
-        if isinstance(survey.cameras, dict)
-        else {c.camera_id: c for c in survey.cameras}
-    )
+    cams = survey.cameras
     found = {}
     for keep in (1.0, 0.0):
         path, _, _ = _thinned_detections(world, tmp_path, keep)

@@ -277,14 +277,12 @@ def p_detect_prior_from_stationary(
             field=field,
             expected=f"{label!r} detections of source 'mosaic' with status 'hit' and x, y, z",
         )
-    cams = survey.cameras
-    cams = cams if isinstance(cams, dict) else {c.camera_id: c for c in cams}
     rc = make_raycaster(survey.mesh) if survey.mesh_path is not None else None
     counts = stationary_view_counts(
         targets[["x", "y", "z"]].to_numpy(float),
         raw,
         survey.images,
-        cams,
+        survey.cameras,
         raycaster=rc,
         convention=convention,
         max_px=max_px,

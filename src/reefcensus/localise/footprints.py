@@ -34,11 +34,9 @@ def image_footprints(
     images = survey.images
     if len(images) == 0:
         return pd.DataFrame(columns=FOOTPRINT_COLUMNS)
-    cams = survey.cameras
-    by_id = {c.camera_id: c for c in cams} if not isinstance(cams, dict) else cams
     rows = []
     for cam_id, imgs in images.groupby("camera_id", sort=False):
-        cam = by_id[cam_id]
+        cam = survey.cameras[cam_id]
         s = np.linspace(0.0, 1.0, points_per_edge, endpoint=False)
         w, h = cam.width - 1.0, cam.height - 1.0
         border = np.concatenate(
@@ -66,7 +64,7 @@ def image_footprints(
     if raycaster is None and not flat:
         raycaster = make_raycaster(survey.mesh)
     hits = localise_images(
-        pts, images, cams, raycaster=raycaster, convention=convention, flat_seafloor=flat
+        pts, images, survey.cameras, raycaster=raycaster, convention=convention, flat_seafloor=flat
     )
     hits = hits[hits["status"] == "hit"]
     g = hits.groupby("image_id")
