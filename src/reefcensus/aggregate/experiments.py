@@ -12,6 +12,7 @@ import numpy as np
 import pandas as pd
 
 from reefcensus.aggregate.aggregate import aggregate
+from reefcensus.aggregate.bayes import Priors
 from reefcensus.aggregate.exact import k_best
 from reefcensus.aggregate.links import gated_links
 from reefcensus.aggregate.motion import RandomWalkModel
@@ -257,8 +258,10 @@ CALIBRATION_METHODS = (
     "stonesoup",
 )
 
-#: the calibration's bayes variants given the survey's own evidence (issue 14, 2b)
-EVIDENCE_METHODS = {
+#: the calibration's bayes variants: from the detections alone, and given the survey's own
+#: evidence (issue 14, 2b)
+BAYES_METHODS = {
+    "bayes": "bayes (P_D, false alarms learnt)",
     "bayes-urchins": "bayes (P_D prior from 100 urchins' views)",
     "bayes-evidence": "bayes (urchins' P_D prior, 40 verified: λ prior and scores)",
     "bayes-evidence-sigma2": "bayes (the survey's evidence, and σ² learnt)",
@@ -427,32 +430,14 @@ def calibration(
                     {},
                 )
             )
-        if "bayes" in methods:
-            by = aggregate(
-                det, "bayes", model=model, footprints=sim.footprints, sweeps=sweeps, seed=seed
-            )
-            lab: dict[str, Any] = next(iter(by.meta["labels"].values()), {})
-            estimates.append(
-                (
-                    "bayes (P_D, false alarms learnt)",
-                    by.meta["abundance_mean"],
-                    by.meta["abundance_low_95"],
-                    by.meta["abundance_high_95"],
-                    by.assignments,
-                    {
-                        "p_detect_learnt": lab.get("p_detect_mean", np.nan),
-                        "false_alarms_learnt": lab.get("false_alarms_per_image_mean", np.nan),
-                        "abundance_map": by.meta["abundance_map"],
-                    },
-                )
-            )
-        for name in [m for m in EVIDENCE_METHODS if m in methods]:
-            from reefcensus.aggregate.bayes import Priors
-
-            priors = evidence_priors(sim, seed, verified=0 if name == "bayes-urchins" else 40)
+        for name in [m for m in BAYES_METHODS if m in methods]:
+            priors: dict[str, Any] = {}  # bayes: the defaults, P_D and λ learnt alone
+            if name != "bayes":
+                verified = 0 if name == "bayes-urchins" else 40
+                priors = evidence_priors(sim, seed, verified=verified)
             if name == "bayes-evidence-sigma2":
                 priors["learn_sigma2"] = True
-            bu = aggregate(
+            by = aggregate(
                 det,
                 "bayes",
                 model=model,
@@ -461,20 +446,22 @@ def calibration(
                 sweeps=sweeps,
                 seed=seed,
             )
-            lab = next(iter(bu.meta["labels"].values()), {})
+            lab: dict[str, Any] = next(iter(by.meta["labels"].values()), {})
+            extra = {
+                "p_detect_learnt": lab.get("p_detect_mean", np.nan),
+                "false_alarms_learnt": lab.get("false_alarms_per_image_mean", np.nan),
+                "abundance_map": by.meta["abundance_map"],
+            }
+            if "sigma2_m2_per_s_mean" in lab:
+                extra["sigma2_learnt"] = lab["sigma2_m2_per_s_mean"]
             estimates.append(
                 (
-                    EVIDENCE_METHODS[name],
-                    bu.meta["abundance_mean"],
-                    bu.meta["abundance_low_95"],
-                    bu.meta["abundance_high_95"],
-                    bu.assignments,
-                    {
-                        "p_detect_learnt": lab.get("p_detect_mean", np.nan),
-                        "false_alarms_learnt": lab.get("false_alarms_per_image_mean", np.nan),
-                        "sigma2_learnt": lab.get("sigma2_m2_per_s_mean", np.nan),
-                        "abundance_map": bu.meta["abundance_map"],
-                    },
+                    BAYES_METHODS[name],
+                    by.meta["abundance_mean"],
+                    by.meta["abundance_low_95"],
+                    by.meta["abundance_high_95"],
+                    by.assignments,
+                    extra,
                 )
             )
         if "stonesoup" in methods:
