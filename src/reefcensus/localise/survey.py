@@ -5,12 +5,15 @@ The geometry itself is in :mod:`reefcensus.localise.localise`."""
 
 from __future__ import annotations
 
+from collections.abc import Mapping
+
 import numpy as np
 import pandas as pd
 
 from reefcensus.errors import InputError
 from reefcensus.localise.localise import localise_images, localise_mosaic, localised_frame
 from reefcensus.localise.raycast import RayCaster, make_raycaster
+from reefcensus.localise.sizes import add_sizes
 
 
 def localise(
@@ -22,9 +25,12 @@ def localise(
     flat_seafloor: bool | None = None,
     workers: int | None = None,
     scheduler: str | None = None,
+    size_aspect: Mapping[str, float] | None = None,
 ) -> pd.DataFrame:
     """Localise a detections table against a :class:`~reefcensus.survey.Survey`: mosaic rows
-    through the mosaic/DEM, image rows by ray casting (flat seafloor when there is no mesh).
+    through the mosaic/DEM, image rows by ray casting (flat seafloor when there is no mesh),
+    each with its box's size on the seabed (:mod:`reefcensus.localise.sizes`; ``size_aspect``:
+    width / length per label).
 
     ``workers`` (a local dask cluster) or ``scheduler`` (a dask.distributed address) run the
     image rows in parallel; the result is the same as the serial run."""
@@ -81,7 +87,10 @@ def localise(
     order = pd.Index(out["detection_id"]).get_indexer(detections["detection_id"])
     if not np.array_equal(order, np.arange(len(order))):
         out = out.iloc[order]
-    return _image_times(out.reset_index(drop=True), survey.images)
+    out = add_sizes(
+        out.reset_index(drop=True), detections, survey, convention=convention, aspect=size_aspect
+    )
+    return _image_times(out, survey.images)
 
 
 def _image_times(out: pd.DataFrame, images: pd.DataFrame) -> pd.DataFrame:

@@ -63,6 +63,9 @@ class DetectionsSection(_Section):
 
 class LocaliseSection(_Section):
     convention: str = "zyx-body"
+    #: width / length of each label's animal seen from above, for its size from its box
+    #: (:mod:`reefcensus.localise.sizes`); labels not listed are round (1)
+    size_aspect: dict[str, float] = Field(default_factory=lambda: {"lobster": 1 / 3})
     chunk_size: int = Field(default=200, ge=1)
     workers: int = Field(default=0, ge=0)
     scheduler: str | None = None

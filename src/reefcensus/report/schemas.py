@@ -38,6 +38,9 @@ SCHEMAS: dict[str, list[tuple[str, pa.DataType]]] = {
         ("triangle_id", pa.int64()),
         ("range_m", pa.float64()),
         ("status", pa.string()),
+        ("box_width_m", pa.float64()),  # the box's extents on the seabed and the size
+        ("box_height_m", pa.float64()),  # (localise/sizes.py)
+        ("size_m", pa.float64()),
     ],
     "individuals": [
         ("individual_id", pa.int64()),
@@ -51,6 +54,11 @@ SCHEMAS: dict[str, list[tuple[str, pa.DataType]]] = {
         ("t_last", pa.float64()),
         ("detection_ids", pa.list_(pa.int64())),
         ("p_real", pa.float64()),  # bayes: posterior probability that it is real
+        ("size_m", pa.float64()),  # median of its detections' sizes (aggregate/sizes.py)
+        ("size_lo_m", pa.float64()),
+        ("size_hi_m", pa.float64()),
+        ("size_coverage", pa.float64()),
+        ("n_sized", pa.int64()),
     ],
 }
 

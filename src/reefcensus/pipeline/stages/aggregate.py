@@ -183,6 +183,7 @@ def aggregate_by_label(
     from reefcensus.aggregate.aggregate import get_aggregator
     from reefcensus.aggregate.inputs import check_against_footprints, check_detections
     from reefcensus.aggregate.priors import method_options, priors_from_settings
+    from reefcensus.aggregate.sizes import individual_sizes
 
     check_detections(loc, out / "localised.parquet")
     found_labels = set(loc["label"].astype(str).unique())
@@ -233,7 +234,7 @@ def aggregate_by_label(
             name=lambda f: f"aggregate.{f}",
         )
         res = get_aggregator(method).run(sub, **options)
-        ind = res.individuals.copy()
+        ind = individual_sizes(res.individuals, sub)  # a copy, with each one's size
         ind["individual_id"] += next_id
         next_id += len(ind)
         individuals.append(ind)

@@ -35,6 +35,7 @@ def run(ctx: Context) -> dict:
             det.iloc[rows],
             survey,
             convention=lc.convention,
+            size_aspect=lc.size_aspect,
             workers=lc.workers or None,
             scheduler=lc.scheduler,
         )
@@ -45,7 +46,13 @@ def run(ctx: Context) -> dict:
     elif todo:
         rc = make_raycaster(survey.mesh) if survey.mesh_path is not None else None
         for k in progress(todo, description="localising", enabled=ctx.show_progress):
-            loc = localise(det.iloc[units[k]], survey, convention=lc.convention, raycaster=rc)
+            loc = localise(
+                det.iloc[units[k]],
+                survey,
+                convention=lc.convention,
+                raycaster=rc,
+                size_aspect=lc.size_aspect,
+            )
             ctx.write_parquet(loc, parts_dir / f"part-{k:05d}.parquet")
             delay = os.environ.get("REEFCENSUS_UNIT_DELAY_S")  # lets tests interrupt a unit
             if delay:
