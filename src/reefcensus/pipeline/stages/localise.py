@@ -94,6 +94,19 @@ def methods(ctx: ReportContext) -> list[tuple[str, str]]:
             else "ray from the camera onto a flat seafloor at the vehicle's altitude (no mesh)",
         ),
         ("attitude convention", ctx.config.localise.convention),
+        (
+            "sizes",
+            "each box measured on the seabed (mosaic: pixels x the ground sample distance; raw "
+            "images: edge rays on the horizontal plane through the hit), size = diagonal / "
+            "sqrt(1 + aspect^2), aspect (width / length) "
+            + (
+                ", ".join(
+                    f"{k} {v:.2f}" for k, v in sorted(ctx.config.localise.size_aspect.items())
+                )
+                or "none"
+            )
+            + ", other labels 1 (round)",
+        ),
         ("status", ", ".join(f"{k} {v}" for k, v in sorted(status.items()))),
     ]
 
