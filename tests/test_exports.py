@@ -177,7 +177,8 @@ def test_darwin_core_archive_reads_back_with_what_obis_requires(run, world):
         events = list(arch)
         assert len(events) == 1
         event = events[0].data
-        occ = [o.data for o in events[0].extensions]
+        # the occurrences (the sizes are the eMoF extension beside them)
+        occ = [o.data for o in events[0].extensions if o.rowtype == DWC + "Occurrence"]
         assert arch.metadata is not None  # eml.xml parsed
     assert len(occ) == len(ind)
     for row in occ:
@@ -321,3 +322,38 @@ def test_the_darwin_core_archive_is_the_same_to_the_byte(run, tmp_path, monkeypa
     with zipfile.ZipFile(tmp_path / "a.zip") as z:
         assert {i.date_time for i in z.infolist()} == {(2023, 11, 14, 22, 13, 20)}
         assert "<pubDate>2023-11-14</pubDate>" in z.read("eml.xml").decode()
+
+
+def test_sizes_reach_the_individuals_the_report_and_the_darwin_core_archive(run):
+    """Issue 31: every individual's size in individuals.gpkg, its eMoF row in dwca.zip (read
+    back with python-dwca-reader), its label's histogram in the report."""
+    DwCAReader = pytest.importorskip("dwca.read").DwCAReader
+    import geopandas as gpd
+
+    from reefcensus.report.darwin_core import EMOF
+
+    DWC = "http://rs.tdwg.org/dwc/terms/"
+    gpkg = gpd.read_file(run / "individuals.gpkg", layer="individuals")
+    for col in ("size_m", "size_lo_m", "size_hi_m", "size_coverage", "n_sized"):
+        assert col in gpkg.columns, col
+    sized = gpkg[np.isfinite(gpkg["size_m"])]
+    assert len(sized) > 0 and (sized["size_m"] > 0.05).all() and (sized["size_m"] < 1).all()
+    multi = sized[sized["n_sized"] >= 2]
+    assert ((multi["size_lo_m"] <= multi["size_m"]) & (multi["size_m"] <= multi["size_hi_m"])).all()
+    with DwCAReader(str(run / "dwca.zip")) as arch:
+        event = next(iter(arch))
+        mof = [e.data for e in event.extensions if e.rowtype == EMOF]
+        occ = {e.data[DWC + "occurrenceID"] for e in event.extensions if e.rowtype != EMOF}
+    assert len(mof) == len(sized)
+    by_id = {int(m[DWC + "occurrenceID"].rsplit(":", 1)[1]): m for m in mof}
+    for r in sized.itertuples(index=False):
+        m = by_id[int(r.individual_id)]
+        assert m[DWC + "occurrenceID"] in occ
+        assert float(m[DWC + "measurementValue"]) == pytest.approx(r.size_m, abs=1e-4)
+        assert m[DWC + "measurementUnit"] == "m"
+        want = "body length" if r.label == "lobster" else "diameter"
+        assert m[DWC + "measurementType"] == want
+    html = (run / "report.html").read_text(encoding="utf-8")
+    assert "id='sizes'" in html or 'id="sizes"' in html
+    for label in set(sized["label"]):
+        assert (run / f"fig_sizes_{label}.png").exists()

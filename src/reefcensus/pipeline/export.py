@@ -195,6 +195,7 @@ def _export_dwc(t: RunTables, out: Path, opts) -> dict:
     from reefcensus.report.darwin_core import (
         coordinate_uncertainty,
         event_table,
+        measurement_table,
         occurrence_table,
         taxon_table,
         write_darwin_core_archive,
@@ -255,6 +256,8 @@ def _export_dwc(t: RunTables, out: Path, opts) -> dict:
         ),
         verification=opts.verification,
     )
+    aspect = t.record.get("config", {}).get("localise", {}).get("size_aspect")
+    mof = measurement_table(ind, survey_id=sid, aspect=aspect)
     write_darwin_core_archive(
         out,
         events,
@@ -266,6 +269,7 @@ def _export_dwc(t: RunTables, out: Path, opts) -> dict:
             f"({float(area.area):.1f} m2) of the survey {s.name}."
         ),
         creator=opts.creator,
+        measurements=mof,
     )
     return {
         "format": "dwc",
@@ -273,4 +277,5 @@ def _export_dwc(t: RunTables, out: Path, opts) -> dict:
         "event_id": sid,
         "occurrences": len(occ),
         "events": len(events),
+        "measurements": len(mof),
     }

@@ -2,8 +2,11 @@
 Darwin Core Archive (``meta.xml`` + ``eml.xml`` + tab-separated tables in one zip).
 
 The archive has an **event core** (one event per survey: date range, footprint as WKT in
-WGS84, sampling protocol, effort in images and area) and an **occurrence extension** (one row
-per individual, linked by ``eventID``).  ``occurrenceID`` is ``<survey id>:individual:<id>``:
+WGS84, sampling protocol, effort in images and area), an **occurrence extension** (one row
+per individual, linked by ``eventID``) and, where individuals have sizes, an **extended
+measurement-or-fact extension** (OBIS's eMoF: one row per sized individual, linked by
+``eventID`` and ``occurrenceID``: its size in metres, how it was measured, its interval).
+``occurrenceID`` is ``<survey id>:individual:<id>``:
 unique across surveys as long as survey ids are, and the same for a re-run of the same survey.
 """
 
@@ -61,6 +64,21 @@ OCCURRENCE_COLUMNS = [
     "identificationVerificationStatus",
     "identificationRemarks",
 ]
+MEASUREMENT_COLUMNS = [
+    "eventID",
+    "occurrenceID",
+    "measurementID",
+    "measurementType",
+    "measurementValue",
+    "measurementUnit",
+    "measurementUnitID",
+    "measurementMethod",
+    "measurementRemarks",
+]
+#: OBIS's extended measurement-or-fact row type (an event core's measurements of occurrences)
+EMOF = "http://rs.iobis.org/obis/terms/ExtendedMeasurementOrFact"
+#: metres in the NERC vocabulary of units (P06) that OBIS asks for
+METRE_ID = "http://vocab.nerc.ac.uk/collection/P06/current/ULAA/"
 EVENT_COLUMNS = [
     "eventID",
     "eventDate",
@@ -258,7 +276,49 @@ def event_table(
     )
 
 
-def _meta_xml(core: list[str], extension: list[str]) -> str:
+def measurement_table(
+    individuals: pd.DataFrame, *, survey_id: str, aspect: Mapping[str, float] | None = None
+) -> pd.DataFrame:
+    """One eMoF row per individual with a size (``size_m``, ``size_lo_m``, ``size_hi_m``,
+    ``size_coverage``, ``n_sized``; :mod:`reefcensus.aggregate.sizes`): its ``body length``
+    (labels with an ``aspect`` below 1) or ``diameter`` (round ones) in metres."""
+    if "size_m" not in individuals:
+        return pd.DataFrame(columns=MEASUREMENT_COLUMNS)
+    ind = individuals[np.isfinite(individuals["size_m"].to_numpy(float))]
+    ratios = dict(aspect or {})
+    rows = []
+    for r in ind.itertuples(index=False):
+        a = float(ratios.get(str(r.label), 1.0))
+        n = int(getattr(r, "n_sized", 1))
+        lo, hi = float(getattr(r, "size_lo_m", np.nan)), float(getattr(r, "size_hi_m", np.nan))
+        cov = float(getattr(r, "size_coverage", np.nan))
+        remark = (
+            f"{100 * cov:.0f} % interval {lo:.4f}-{hi:.4f} m (order statistics of {n} detections)"
+            if np.isfinite(lo)
+            else "one detection: no interval"
+        )
+        occ = f"{survey_id}:individual:{int(r.individual_id)}"
+        rows.append(
+            {
+                "eventID": survey_id,
+                "occurrenceID": occ,
+                "measurementID": f"{occ}:size",
+                "measurementType": "body length" if a < 1 else "diameter",
+                "measurementValue": round(float(r.size_m), 4),
+                "measurementUnit": "m",
+                "measurementUnitID": METRE_ID,
+                "measurementMethod": (
+                    f"reefcensus: median over {n} detection box(es) measured on the seabed, "
+                    f"size = box diagonal / sqrt(1 + aspect^2), aspect (width / length) {a:.2f}; "
+                    "a box spans the whole animal as the detector outlines it"
+                ),
+                "measurementRemarks": remark,
+            }
+        )
+    return pd.DataFrame(rows, columns=MEASUREMENT_COLUMNS)
+
+
+def _meta_xml(core: list[str], extension: list[str], measurements: list[str] | None = None) -> str:
     def fields(cols: list[str]) -> str:
         return "\n".join(f'    <field index="{i}" term="{DWC}{c}"/>' for i, c in enumerate(cols))
 
@@ -278,7 +338,16 @@ def _meta_xml(core: list[str], extension: list[str]) -> str:
     <coreid index="{extension.index("eventID")}"/>
 {fields(extension)}
   </extension>
-</archive>
+{_emof_xml(attrs, measurements, fields) if measurements else ""}</archive>
+"""
+
+
+def _emof_xml(attrs: str, cols: list[str], fields) -> str:
+    return f"""  <extension {attrs} rowType="{EMOF}">
+    <files><location>extendedmeasurementorfact.txt</location></files>
+    <coreid index="{cols.index("eventID")}"/>
+{fields(cols)}
+  </extension>
 """
 
 
@@ -333,19 +402,29 @@ def write_darwin_core_archive(
     abstract: str,
     creator: str = "reefcensus",
     package_id: str | None = None,
+    measurements: pd.DataFrame | None = None,
 ) -> Path:
-    """A Darwin Core Archive (zip): ``meta.xml``, ``eml.xml``, ``event.txt`` (core) and
-    ``occurrence.txt`` (extension, linked by ``eventID``), tab-separated UTF-8.  The EML's
-    ``packageId`` is ``package_id`` (default: the first event's id, for one survey)."""
+    """A Darwin Core Archive (zip): ``meta.xml``, ``eml.xml``, ``event.txt`` (core),
+    ``occurrence.txt`` (extension, linked by ``eventID``) and, with ``measurements``
+    (:func:`measurement_table`, rows), ``extendedmeasurementorfact.txt``; tab-separated
+    UTF-8.  The EML's ``packageId`` is ``package_id`` (default: the first event's id, for
+    one survey)."""
     from reefcensus.fileio import atomic_path
 
     survey_id = package_id or str(events["eventID"].iloc[0])
+    emof = measurements is not None and len(measurements) > 0
     files = {
-        "meta.xml": _meta_xml(list(events.columns), list(occurrences.columns)),
+        "meta.xml": _meta_xml(
+            list(events.columns),
+            list(occurrences.columns),
+            list(measurements.columns) if emof and measurements is not None else None,
+        ),
         "eml.xml": _eml_xml(survey_id, title, abstract, creator),
         "event.txt": _tsv(events),
         "occurrence.txt": _tsv(occurrences),
     }
+    if emof and measurements is not None:
+        files["extendedmeasurementorfact.txt"] = _tsv(measurements)
     # every entry stamped SOURCE_DATE_EPOCH, else 1980-01-01, not the time of writing (and
     # fixed permissions), so two identical runs write the same bytes
     stamp = max(_source_date() or _ZIP_EPOCH, _ZIP_EPOCH).timetuple()[:6]
