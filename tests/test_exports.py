@@ -310,7 +310,8 @@ def test_the_darwin_core_archive_is_the_same_to_the_byte(run, tmp_path, monkeypa
 
     monkeypatch.delenv("SOURCE_DATE_EPOCH", raising=False)
     with zipfile.ZipFile(run / "dwca.zip") as z:
-        assert [i.date_time for i in z.infolist()] == [(1980, 1, 1, 0, 0, 0)] * 4
+        # meta, eml, events, occurrences and the sizes (eMoF)
+        assert [i.date_time for i in z.infolist()] == [(1980, 1, 1, 0, 0, 0)] * 5
         assert {i.external_attr >> 16 for i in z.infolist()} == {0o644}
     for name in ("once.zip", "twice.zip"):
         export_run(run, "dwc", tmp_path / name, options=ExportSection(taxa=TAXA))

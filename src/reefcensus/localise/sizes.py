@@ -145,6 +145,8 @@ def add_sizes(
     """The localised table with ``box_width_m``, ``box_height_m`` and ``size_m`` (rows in
     the same order as ``detections``, matched by ``detection_id``).  ``aspect``: width /
     length per label (default :data:`DEFAULT_ASPECT`; other labels 1, round)."""
+    from reefcensus.localise.localise import RAY_BATCH
+
     out = localised.copy()
     det = detections.set_index("detection_id").reindex(out["detection_id"]).reset_index()
     ext = np.full((len(out), 2), np.nan)
@@ -156,14 +158,12 @@ def add_sizes(
 
         with open_raster(survey.mosaic_path) as ds:
             ext[mosaic] = mosaic_extents(det[mosaic], ds.transform, survey.mosaic_path)
-    image = (source != "mosaic") & hit
-    if image.any():
-        ext[image] = image_extents(
-            det[image],
-            out["z"].to_numpy(float)[image],
-            survey.images,
-            survey.cameras,
-            convention=convention,
+    image = np.flatnonzero((source != "mosaic") & hit)
+    z = out["z"].to_numpy(float)
+    for a in range(0, len(image), RAY_BATCH):  # in batches, as localise_images casts them
+        rows = image[a : a + RAY_BATCH]
+        ext[rows] = image_extents(
+            det.iloc[rows], z[rows], survey.images, survey.cameras, convention=convention
         )
     ratios = {**DEFAULT_ASPECT, **dict(aspect or {})}
     for lab, r in ratios.items():
