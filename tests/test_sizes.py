@@ -4,6 +4,7 @@ the error paths, and the rendered simulator's truth."""
 
 from __future__ import annotations
 
+import json
 from pathlib import Path
 
 import numpy as np
@@ -89,7 +90,9 @@ def test_an_off_axis_disc_is_measured_on_the_seabed_through_the_distortion(dist)
     R, c = camera_poses(ims, {"c": cam}, "zyx-body")
     ring = np.linspace(0, 2 * np.pi, 720, endpoint=False)
     centre = np.array([0.9, 0.5])
-    outline = np.column_stack([centre + 0.15 * np.column_stack([np.cos(ring), np.sin(ring)]), np.zeros(720)])
+    outline = np.column_stack(
+        [centre + 0.15 * np.column_stack([np.cos(ring), np.sin(ring)]), np.zeros(720)]
+    )
     uv, _, inside = project(cam, R[0], c[0], outline)
     assert inside.all()
     det = boxes([*uv.min(axis=0), *uv.max(axis=0)])
@@ -223,3 +226,25 @@ def test_truth_boxes_of_the_rendered_survey_give_the_true_sizes(world):
     assert rel[("image", "urchin")] <= 0.05
     n = errors.groupby(["source", "label"]).size()
     assert n[("image", "lobster")] >= 5 and n[("mosaic", "urchin")] >= 5
+
+
+def test_the_aggregate_command_gives_each_individual_the_median_of_its_sizes(tmp_path):
+    import geopandas as gpd
+    from typer.testing import CliRunner
+
+    from reefcensus.cli import app
+    from reefcensus.simulate.pointprocess import simulate_point_process
+
+    det = simulate_point_process("lobster", seed=2).detections
+    rng = np.random.default_rng(5)
+    det = det.assign(status="hit", size_m=0.3 * (1 + 0.05 * rng.standard_normal(len(det))))
+    det.to_csv(tmp_path / "loc.csv", index=False)
+    args = ["aggregate", str(tmp_path / "loc.csv"), "--method", "exact", "--crs", "EPSG:32755"]
+    r = CliRunner().invoke(app, [*args, "-o", str(tmp_path / "ind.gpkg")])
+    assert r.exit_code == 0, r.output
+    ind = gpd.read_file(tmp_path / "ind.gpkg", layer="individuals")
+    size = det.set_index("detection_id")["size_m"]
+    for row in ind.itertuples(index=False):
+        ids = json.loads(row.detection_ids)
+        assert row.n_sized == len(ids)
+        assert row.size_m == pytest.approx(float(np.median(size.loc[ids])))

@@ -476,7 +476,11 @@ def _run(
     for note in notes:
         err.print(note, highlight=False, soft_wrap=True)
     options = method_options(settings, footprints=foot, priors=found, seed=seed, name=_flag)
-    return get_aggregator(method).run(table, **options), found
+    from reefcensus.aggregate.sizes import individual_sizes
+
+    result = get_aggregator(method).run(table, **options)
+    result.individuals = individual_sizes(result.individuals, table)  # sizes, where given
+    return result, found
 
 
 @app.command()
