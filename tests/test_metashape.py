@@ -60,7 +60,7 @@ SCALE = 0.0625  # component -> world scale: a scale applied twice would show 16x
 R_COMP = Rotation.from_euler("z", 40, degrees=True).as_matrix()
 T_COMP = np.array([12.0, -7.0, 3.0])
 R_SLAVE = Rotation.from_euler("y", 4, degrees=True).as_matrix()  # slave -> master
-LOCATION = np.array([0.35, 0.01, -0.02])  # slave optical centre in the master frame (m)
+LOCATION = np.array([0.35, 0.01, -0.02])  # slave optical centre, master frame, chunk units
 MASTERS = [  # (camera -> component rotation, centre in component units)
     (Rotation.from_euler("xz", [180, 10 * k], degrees=True).as_matrix(), [8.0 * k, 2.0, 40.0])
     for k in range(3)
@@ -101,13 +101,14 @@ def _rig_chunk(label: str = "Chunk 1", *, unaligned_master: bool = False) -> str
 
 def _rig_truth():
     """World centres and rotations: master = component similarity once; slave = master
-    centre + R_master @ location (metres), rotation R_master @ R_slave."""
+    centre + SCALE * R_master @ location (chunk units, scaled by the master's similarity),
+    rotation R_master @ R_slave."""
     out = {}
     for k, (R, c) in enumerate(MASTERS):
         p_m = SCALE * R_COMP @ np.array(c) + T_COMP
         R_m = R_COMP @ R
         out[f"L{k}"] = (p_m, R_m)
-        out[f"R{k}"] = (p_m + R_m @ LOCATION, R_m @ R_SLAVE)
+        out[f"R{k}"] = (p_m + SCALE * R_m @ LOCATION, R_m @ R_SLAVE)
     return out
 
 
@@ -126,11 +127,17 @@ def test_stereo_rig_slaves_are_placed_from_their_master(tmp_path):
         assert row.camera_id == ("0" if row.image.startswith("L") else "1")
     (rig,) = r.meta["rig"]
     assert rig["sensor"] == "1" and rig["master_sensor"] == "0" and rig["pairs"] == 3
-    assert rig["location_norm_m"] == pytest.approx(np.linalg.norm(LOCATION), rel=1e-12)
-    assert rig["placed_baseline_m"] == pytest.approx(np.linalg.norm(LOCATION), rel=1e-9)
-    # the master baseline of the first pair, independently: not 1/SCALE or SCALE times it
+    assert rig["location_norm"] == pytest.approx(np.linalg.norm(LOCATION), rel=1e-12)
+    assert rig["scale"] == SCALE and rig["location_units"] == "chunk internal units"
+    assert rig["location_norm_m"] == pytest.approx(SCALE * np.linalg.norm(LOCATION), rel=1e-12)
+    assert rig["placed_baseline_m"] == pytest.approx(SCALE * np.linalg.norm(LOCATION), rel=1e-9)
+    # the first pair's baseline by hand: |(0.35, 0.01, -0.02)| = 0.350714 chunk units, times
+    # the scale 1/16 = 0.021920 m (not the 0.3507 m of reading <location> as metres)
     p = r.table.set_index("image")[["x", "y", "z"]]
-    assert np.linalg.norm(p.loc["R0"] - p.loc["L0"]) == pytest.approx(0.35071, abs=1e-5)
+    assert np.linalg.norm(p.loc["R0"] - p.loc["L0"]) == pytest.approx(0.021920, abs=1e-6)
+    R_off, t_off = r.meta["rig_from_camera"]["1"]  # the lever arm the survey mounts, metres
+    np.testing.assert_allclose(t_off, SCALE * LOCATION, rtol=1e-12)
+    np.testing.assert_allclose(R_off, R_SLAVE, atol=1e-15)
 
 
 def test_a_slave_whose_master_is_not_aligned_is_rejected_alone(tmp_path):
@@ -308,9 +315,10 @@ def test_info_reports_the_pose_checks(tmp_path):
         'format = "metashape"\n[[cameras]]\nid = "rig"\ncalibration = "cameras.xml"\n'
     )
     text = runner.invoke(app, ["info", str(tmp_path / "survey.toml")])
-    assert "rig sensor 1 (stereo) on 0: offset 0.3507 m, placed baseline 0.3507 m over 3 pairs" in (
-        text.stdout
-    )
+    assert (
+        "rig sensor 1 (stereo) on 0: <location> 0.3507 chunk units x scale 0.0625 = 0.0219 m, "
+        "placed baseline 0.0219 m over 3 pairs"
+    ) in " ".join(text.stdout.split())  # rich may wrap the long line
 
 
 def test_the_rig_fixture_is_this_rig():
@@ -341,7 +349,9 @@ def test_each_component_places_its_own_cameras(tmp_path):
     R, c = MASTERS[2]
     np.testing.assert_allclose(p.loc["L2", ["x", "y", "z"]], s1 * R1 @ np.array(c) + T1, atol=1e-9)
     np.testing.assert_allclose(
-        p.loc["R2", ["x", "y", "z"]], s1 * R1 @ np.array(c) + T1 + R1 @ R @ LOCATION, atol=1e-9
+        p.loc["R2", ["x", "y", "z"]],
+        s1 * R1 @ np.array(c) + T1 + s1 * R1 @ R @ LOCATION,  # the offset in its master's scale
+        atol=1e-9,
     )
     truth = _rig_truth()
     np.testing.assert_allclose(p.loc["L0", ["x", "y", "z"]], truth["L0"][0], atol=1e-9)

@@ -59,7 +59,12 @@ def _survey_lines(info: dict[str, Any]) -> list[str]:
         baseline = r["placed_baseline_m"]
         lines.append(
             f"rig sensor {r['sensor']} ({escape(r['label'])}) on {r['master_sensor']}: "
-            f"offset {r['location_norm_m']:.4f} m, placed baseline "
+            + (
+                f"<location> {r['location_norm']:.4g} chunk units x scale {r['scale']:.4g} = "
+                if "location_norm" in r
+                else "offset "
+            )
+            + f"{r['location_norm_m']:.4f} m, placed baseline "
             + ("-" if baseline is None else f"{baseline:.4f} m")
             + f" over {r['pairs']} pairs"
         )

@@ -77,6 +77,21 @@ def _similarity(t: ET.Element | None, path, what: str) -> tuple[float, np.ndarra
     return s, R, T
 
 
+#: The unit of a slave sensor's ``<location>``: the chunk's (component's) internal units, the
+#: frame of the camera ``<transform>``s, not metres.  Metashape places a slave camera as
+#: ``slave.transform = master.transform @ [sensor.rotation | sensor.location]``, both
+#: transforms in the internal frame (PhotogrammetryCommunity/metashape-expert-manual,
+#: docs/workflow/camera-calibration/slave-sensor-transform-recipes.md, "The composition
+#: rule", checked there on Metashape 2.2.2; camera.transform is in the internal frame of
+#: arbitrary scale: docs/topics/scripting/chunk-internal-scale-and-units.md), so the
+#: offset is scaled into metres by the similarity that places the master.  Meta's converter
+#: for its 9- and 22-camera Eyeful Tower rigs (``metashape_to_krt.py``, tested on exports
+#: "with chunk scaling") does the same: it composes ``<rotation>``/``<location>`` with the
+#: master's chunk-frame pose and only then scales all translations by ``<scale>``.  The
+#: metric offset a user types in (the GUI's "Slave offset") is the sensor's *reference*
+#: location, a separate field.  In a chunk without a transform the scale is 1.
+SLAVE_LOCATION_UNITS = "chunk internal units"
+
 #: a median distance (m) between the placed cameras and their own ``<reference>`` positions
 #: above which a file is refused: its transforms do not put the cameras where its GPS does
 REFERENCE_MEDIAN_LIMIT_M = 100.0
@@ -136,7 +151,8 @@ def _metashape_sensor(sensor: ET.Element, sid: str, path) -> Camera:
 def _rig_offset(sensor: ET.Element, sid: str, path) -> tuple[np.ndarray, np.ndarray]:
     """``(R, location)`` of a slave sensor (one with ``master_id``): the rotation from the
     slave camera frame into the master's and the slave's optical centre in the master camera
-    frame (metres); identity parts where a child is absent."""
+    frame, in the chunk's internal units (see :data:`SLAVE_LOCATION_UNITS`); identity parts
+    where a child is absent."""
     R, loc = np.eye(3), np.zeros(3)
     if sensor.find("rotation") is not None:
         R = _floats(sensor.find("rotation"), path, f"sensor {sid} rotation", 9).reshape(3, 3)
@@ -193,6 +209,46 @@ def _place(sim: _Similarity, M: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return s * R @ M[:3, 3] + T, R @ M[:3, :3]
 
 
+def _default_scale(rows: list[dict], chunk_sim: _Similarity) -> float:
+    """The scale of a rig whose slaves were all rejected: the masters' (their median), else
+    the chunk's."""
+    return float(np.median([r["scale"] for r in rows])) if rows else float(chunk_sim[0])
+
+
+def _rig_meta(
+    offsets: dict[str, tuple[np.ndarray, np.ndarray]],
+    labels_of: dict[str, str],
+    master_of_sensor: dict[str, str],
+    baselines: dict[str, list[float]],
+    scales: dict[str, list[float]],
+    rows: list[dict],
+    chunk_sim: _Similarity,
+) -> dict:
+    """``rig`` (each slave sensor's ``<location>`` in chunk units, the scale into metres, and
+    the placed baseline) and ``rig_from_camera`` (each slave's rotation and lever arm in
+    metres, slave -> master camera frame)."""
+    rig_scale = {  # chunk units -> metres for each slave sensor's offset
+        sid: float(np.median(scales[sid])) if sid in scales else _default_scale(rows, chunk_sim)
+        for sid in offsets
+    }
+    rig = [
+        {
+            "sensor": sid,
+            "label": labels_of[sid],
+            "master_sensor": master_of_sensor[sid],
+            "location_norm": float(np.linalg.norm(offsets[sid][1])),
+            "location_units": SLAVE_LOCATION_UNITS,
+            "scale": rig_scale[sid],
+            "location_norm_m": rig_scale[sid] * float(np.linalg.norm(offsets[sid][1])),
+            "placed_baseline_m": float(np.median(baselines[sid])) if sid in baselines else None,
+            "pairs": len(baselines.get(sid, [])),
+        }
+        for sid in offsets
+    ]
+    lever = {sid: (offsets[sid][0], rig_scale[sid] * offsets[sid][1]) for sid in offsets}
+    return {"rig": rig, "rig_from_camera": lever}
+
+
 def _reference_offsets(
     placed: np.ndarray, refs: np.ndarray, georeferenced: bool, reference_wkt: str
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray] | str:
@@ -240,7 +296,8 @@ def read_metashape_cameras(
     two would apply the same similarity twice (``meta['chunk_transform']`` says whether the
     chunk transform is such a copy).  A slave camera of a multi-camera rig (``master_id``, no
     transform) is placed from its master: its sensor's ``<location>`` (the slave's optical
-    centre in the master camera frame, metres) and ``<rotation>`` (slave -> master).  Given
+    centre in the master camera frame, in chunk units: scaled into metres by the master's
+    similarity, :data:`SLAVE_LOCATION_UNITS`) and ``<rotation>`` (slave -> master).  Given
     ``crs``, ECEF is converted into the survey CRS with pyproj (positions) and the local ENU
     rotation plus meridian convergence (orientations); without ``crs`` a georeferenced chunk's
     poses stay in ECEF (``meta['frame']``).  Without a transform, or with a local reference,
@@ -251,7 +308,8 @@ def read_metashape_cameras(
     the transforms place them (``meta['reference_check']``: median and maximum distance, the
     median horizontal and vertical parts); a median over
     :data:`REFERENCE_MEDIAN_LIMIT_M` is an error.  ``meta['rig']`` gives, for each slave
-    sensor, the placed master-slave baseline beside the norm of its ``<location>``.
+    sensor, the placed master-slave baseline beside the norm of its ``<location>`` (chunk units,
+    and times the scale: metres), to compare with the rig's measured baseline.
 
     One bad part does not lose the good ones: a camera that is not aligned, whose sensor has
     no (or a broken) calibration, whose transform is not 16 finite numbers or is singular,
@@ -377,13 +435,16 @@ def read_metashape_cameras(
             rejects.add(None, where, f"unknown component_id {comp_id!r}")
             continue
         comp_sim = components.get(comp_id or "")
-        p, R = _place(comp_sim if comp_sim is not None else chunk_sim, M)
+        sim = comp_sim if comp_sim is not None else chunk_sim
+        p, R = _place(sim, M)
         if not (np.all(np.isfinite(p)) and np.all(np.isfinite(R))):
             rejects.add(None, where, "the composed transforms give a non-finite pose")
             continue
         placed[cam.get("id", label)] = len(rows)
-        rows.append({"order": order, "image": label, "camera_id": sid, "p": p, "R": R, "cam": cam})
+        row = {"order": order, "image": label, "camera_id": sid, "p": p, "R": R, "cam": cam}
+        rows.append(row | {"scale": sim[0]})
     baselines: dict[str, list[float]] = {}
+    scales: dict[str, list[float]] = {}
     for order, cam, label, sid in slaves:
         master = str(cam.get("master_id"))
         if master not in placed:
@@ -398,11 +459,15 @@ def read_metashape_cameras(
             continue
         m = rows[placed[master]]
         R_off, loc = offsets.get(sid, (np.eye(3), np.zeros(3)))
-        p = m["p"] + m["R"] @ loc  # loc: metres in the master camera frame
+        # loc: chunk units in the master camera frame (SLAVE_LOCATION_UNITS), scaled to metres
+        # by the similarity that placed the master
+        p = m["p"] + m["scale"] * (m["R"] @ loc)
         placed[cam.get("id", label)] = len(rows)
         R = m["R"] @ R_off
-        rows.append({"order": order, "image": label, "camera_id": sid, "p": p, "R": R, "cam": cam})
+        row = {"order": order, "image": label, "camera_id": sid, "p": p, "R": R, "cam": cam}
+        rows.append(row | {"scale": m["scale"]})
         baselines.setdefault(sid, []).append(float(np.linalg.norm(p - m["p"])))
+        scales.setdefault(sid, []).append(float(m["scale"]))
     rows.sort(key=lambda r: r["order"])
 
     meta: dict = {
@@ -414,18 +479,7 @@ def read_metashape_cameras(
         "sensors_rejected": bad_sensors,
     }
     if offsets:
-        meta["rig"] = [
-            {
-                "sensor": sid,
-                "label": labels_of[sid],
-                "master_sensor": master_of_sensor[sid],
-                "location_norm_m": float(np.linalg.norm(offsets[sid][1])),
-                "placed_baseline_m": float(np.median(baselines[sid])) if sid in baselines else None,
-                "pairs": len(baselines.get(sid, [])),
-            }
-            for sid in offsets
-        ]
-        meta["rig_from_camera"] = {sid: offsets[sid] for sid in offsets}
+        meta |= _rig_meta(offsets, labels_of, master_of_sensor, baselines, scales, rows, chunk_sim)
     with_ref = [
         (i, ref)
         for i, r in enumerate(rows)
