@@ -141,6 +141,9 @@ FACTS: dict[str, dict] = {
         "rows": 21,
         "labels": {"has_fish": 12, "no_fish": 9},
     },
+    # BIIGLE image annotation report (biigler's example, trimmed): 1,127 rows, none lost; 39
+    # shapes pass the image edge and are clipped (tests/test_biigle.py counts them)
+    "biigler_ex_annotation_report.csv": {"format": "biigle", "rows": 1127, "rejected": 0},
     # PDAL's PLY writer (float64 vertices); 4 vertices, 2 faces in the header
     "pdal_mesh.ply": {"format": "ply", "vertices": 4, "triangles": 2},
     "pdal_mesh_fixed.ply": {"format": "ply", "vertices": 4, "triangles": 2},

@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from reefcensus.errors import InputError
 from reefcensus.formats.detections import (
     CORNER_TO_CENTRE,
     csv_header,
@@ -22,10 +23,13 @@ from reefcensus.formats.tables import (
     reject_wrong_width,
     require_columns,
 )
-from reefcensus.formats.validate import validate_detections
+from reefcensus.formats.validate import clip_to_image, validate_detections
 
 # --------------------------------------------------------------------------- BIIGLE
 BIIGLE_COLUMNS = ["label_name", "filename", "shape_name", "points"]
+#: a BIIGLE *video* annotation report: one row per annotation track, ``points`` one shape per
+#: key frame and ``frames`` their times (s); not read (refused with that reason)
+BIIGLE_VIDEO_COLUMNS = ["label_name", "video_filename", "shape_name", "points", "frames"]
 
 #: How many coordinates each BIIGLE shape has (BIIGLE's ``Shape`` table): a Rectangle and
 #: an Ellipse are 4 points (a rectangle's corners, possibly rotated; an ellipse's axis
@@ -50,14 +54,39 @@ _SHAPE_EXPECTED = {
 }
 
 
+def _image_size(attributes: object) -> tuple[float, float]:
+    """``(width, height)`` from a report row's ``attributes`` JSON (BIIGLE writes the image's
+    ``width`` and ``height`` there); NaN where absent or not numbers."""
+    try:
+        a = json.loads(str(attributes))
+        w, h = float(a["width"]), float(a["height"])
+    except (json.JSONDecodeError, KeyError, TypeError, ValueError):
+        return np.nan, np.nan
+    return (w, h) if w > 0 and h > 0 else (np.nan, np.nan)
+
+
 def read_biigle_csv(path: str | PathLike[str]) -> ReadResult:
     """BIIGLE image-annotation CSV report (columns include ``label_name, image_id, filename,
     shape_name, points, annotation_id``; ``points`` is a JSON list of pixel coordinates).
     Point -> a zero-size box; Circle ``[x, y, r]`` -> its bounding box; Rectangle (4
     corners), Ellipse (4 axis ends), Polygon, LineString -> the bounding box of their points.
-    A shape with the wrong number of coordinates (a Rectangle of 2 points) is rejected."""
+    A shape with the wrong number of coordinates (a Rectangle of 2 points) is rejected.
+
+    BIIGLE lets a shape pass the image edge (a circle around an animal half in view): its
+    box is clipped to the image (``clipped``, counted in ``meta["clipped"]``) and its point
+    kept (a Circle's or Point's own centre), not rejected.  The image size comes from the
+    ``attributes`` column (BIIGLE's ``width``, ``height``); without it only the left and top
+    edges are known.  A BIIGLE *video* annotation report is refused with that reason."""
     rejects = Rejects(path)
     raw = read_csv_text(path)
+    if "video_filename" in raw.columns and "filename" not in raw.columns:
+        raise InputError(
+            path,
+            "a BIIGLE video annotation report (video_filename, frames: shapes per key frame)",
+            line=1,
+            expected="a BIIGLE image annotation CSV report (columns "
+            f"{BIIGLE_COLUMNS}); reefcensus does not read video annotation tracks",
+        )
     require_columns(raw, path, BIIGLE_COLUMNS, "BIIGLE CSV report")
     keep = reject_wrong_width(raw, rejects)
     rows = []
@@ -100,8 +129,11 @@ def read_biigle_csv(path: str | PathLike[str]) -> ReadResult:
         if not label or label == "<NA>":
             rejects.add(line, "label_name", "missing label")
             continue
+        w, h = _image_size(rec.get("attributes"))
         rows.append(
             {
+                "image_width": w,
+                "image_height": h,
                 "annotation_id": rec.get("annotation_id"),
                 "image_id": Path(str(rec["filename"])).stem,
                 "image_file": str(rec["filename"]),
@@ -131,17 +163,26 @@ def read_biigle_csv(path: str | PathLike[str]) -> ReadResult:
                 "ymax",
                 "u",
                 "v",
+                "image_width",
+                "image_height",
             ],
         )
     )
-    keep_rows = validate_detections(table, where, rejects)
+    W, H = table["image_width"].to_numpy(float), table["image_height"].to_numpy(float)
+    centre = table[["u", "v"]].to_numpy(float)
+    table["clipped"] = clip_to_image(table, W, H)
+    pointed = (table["shape"].isin(["Point", "Circle"]) & table["clipped"]).to_numpy()
+    table.loc[pointed, ["u", "v"]] = centre[pointed]  # the animal is the shape's own centre
+    keep_rows = validate_detections(table, where, rejects, width=W, height=H)
     table = table.loc[keep_rows].reset_index(drop=True)
-    return ReadResult(table, rejects.frame(), "annotations", "biigle", {})
+    meta = {"clipped": int(table["clipped"].sum()), "images": int(table["image_id"].nunique())}
+    return ReadResult(table, rejects.frame(), "annotations", "biigle", meta)
 
 
 def _sniff(path: Path, head: str | None) -> bool:
     first = csv_header(path, head)
-    return first is not None and set(BIIGLE_COLUMNS) <= {c.strip() for c in first.split(",")}
+    columns = {c.strip() for c in first.split(",")} if first is not None else set()
+    return set(BIIGLE_COLUMNS) <= columns or set(BIIGLE_VIDEO_COLUMNS) <= columns
 
 
 register(Format(kind="annotations", priority=40, name="biigle", sniff=_sniff, read=read_biigle_csv))
