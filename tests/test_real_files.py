@@ -144,6 +144,22 @@ FACTS: dict[str, dict] = {
     # BIIGLE image annotation report (biigler's example, trimmed): 1,127 rows, none lost; 39
     # shapes pass the image edge and are clipped (tests/test_biigle.py counts them)
     "biigler_ex_annotation_report.csv": {"format": "biigle", "rows": 1127, "rejected": 0},
+    # Squidle+ flat annotation-set export: 22 points, 8 labels (tests/test_squidle.py)
+    "squidle_scivision_annotations_artificial_objects.csv": {
+        "format": "squidle",
+        "rows": 22,
+        "rejected": 0,
+        "labels": {
+            "drop weight": 8,
+            "abandoned research equipment": 4,
+            "footprint": 3,
+            "weight": 2,
+            "equipment": 2,
+            "cable": 1,
+            "marine organism": 1,
+            "trawl mark": 1,
+        },
+    },
     # PDAL's PLY writer (float64 vertices); 4 vertices, 2 faces in the header
     "pdal_mesh.ply": {"format": "ply", "vertices": 4, "triangles": 2},
     "pdal_mesh_fixed.ply": {"format": "ply", "vertices": 4, "triangles": 2},
