@@ -64,7 +64,8 @@ def inspect_file(
     the chunk to read in a Metashape file with several).  A Metashape summary adds what the
     reader checked: ``reference_check`` (the placed cameras against their own GPS
     ``<reference>``: median and maximum distance in metres), ``rig`` (each slave sensor's
-    placed baseline beside the norm of its ``<location>``) and ``chunk_transform``."""
+    placed baseline beside its ``<location>``, in chunk units and in metres) and
+    ``chunk_transform``."""
     path = Path(path)
     if not path.exists():
         raise InputError(path, "file not found")
