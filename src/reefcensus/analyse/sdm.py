@@ -4,8 +4,10 @@ covariate importance, and a prediction raster."""
 
 from __future__ import annotations
 
+import tempfile
 import warnings
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -158,15 +160,27 @@ def fit_sdm(
 
 
 def predict_raster(
-    model, covariate_paths: list[str], columns: list[str], out_path: str, *, block: int = 512
+    model,
+    covariate_paths: list[str],
+    columns: list[str],
+    out_path: str,
+    *,
+    block: int = 512,
+    description: str = "habitat suitability (MaxEnt cloglog)",
 ) -> str:
-    """Apply a fitted model to the covariate rasters (same grid), block by block, and write the
-    prediction GeoTIFF on that grid (tiled 512 x 512, compressed, nodata NaN, average
-    overviews where larger than 2048 px)."""
+    """Apply a fitted model (anything with ``predict(frame)``) to the covariate rasters (same
+    grid), block by block, and write the prediction on that grid as a Cloud Optimised
+    GeoTIFF (GDAL's COG driver: ``block`` x ``block`` tiles, DEFLATE with the floating-point
+    predictor, nodata NaN, average overviews down to one tile, every IFD before the data).
+
+    The blocks go to a tiled GeoTIFF in a temporary file beside ``out_path`` first (a COG
+    cannot be written in place), which is then copied with the COG driver; ``out_path``
+    appears only when complete."""
     import rasterio
+    from rasterio.shutil import copy as rio_copy
     from rasterio.windows import Window
 
-    from reefcensus.report.writers import atomic_path
+    from reefcensus.fileio import atomic_path
 
     sources = [rasterio.open(p) for p in covariate_paths]
     try:
@@ -180,38 +194,51 @@ def predict_raster(
             crs=ref.crs,
             transform=ref.transform,
             nodata=np.nan,
-            compress="deflate",
-            predictor=3,
             tiled=True,
             blockxsize=block,
             blockysize=block,
         )
-        with atomic_path(out_path) as tmp, rasterio.open(tmp, "w", **profile) as dst:
-            for r0 in range(0, ref.height, block):
-                for c0 in range(0, ref.width, block):
-                    w = Window(c0, r0, min(block, ref.width - c0), min(block, ref.height - r0))
-                    bands = []
-                    for ds in sources:
-                        data = ds.read(window=w, masked=True).astype(float).filled(np.nan)
-                        bands.extend(data)
-                    stack = np.stack(bands).reshape(len(bands), -1).T
-                    frame = pd.DataFrame(stack, columns=columns)
-                    ok = frame.notna().all(axis=1).to_numpy()
-                    pred = np.full(len(frame), np.nan)
-                    if ok.any():
-                        with warnings.catch_warnings():
-                            warnings.simplefilter("ignore")
-                            pred[ok] = model.predict(frame[ok])
-                    dst.write(
-                        pred.reshape(int(w.height), int(w.width)).astype("float32"), 1, window=w
-                    )
-                dst.set_band_description(1, "habitat suitability (MaxEnt cloglog)")
-            if max(ref.width, ref.height) > 2048:
-                from rasterio.enums import Resampling
-
-                levels = [2**i for i in range(1, 12) if max(ref.width, ref.height) / 2**i >= 256]
-                dst.build_overviews(levels, Resampling.average)
+        parent = Path(out_path).parent
+        parent.mkdir(parents=True, exist_ok=True)
+        with tempfile.TemporaryDirectory(prefix=".sdm-blocks-", dir=parent) as folder:
+            scratch = Path(folder) / "blocks.tif"
+            with rasterio.open(scratch, "w", **profile) as dst:
+                for r0 in range(0, ref.height, block):
+                    for c0 in range(0, ref.width, block):
+                        w = Window(c0, r0, min(block, ref.width - c0), min(block, ref.height - r0))
+                        pred = _predict_window(model, sources, columns, w)
+                        dst.write(pred, 1, window=w)
+                dst.set_band_description(1, description)
+            with atomic_path(out_path) as tmp:
+                rio_copy(
+                    str(scratch),
+                    str(tmp),
+                    driver="COG",
+                    blocksize=block,
+                    compress="DEFLATE",
+                    predictor=3,
+                    overviews="AUTO",
+                    overview_resampling="AVERAGE",
+                )
     finally:
         for ds in sources:
             ds.close()
     return out_path
+
+
+def _predict_window(model, sources, columns: list[str], w) -> NDArray[np.float32]:
+    """The model's prediction over window ``w`` of the covariate rasters (NaN where any
+    covariate has no data)."""
+    bands = []
+    for ds in sources:
+        data = ds.read(window=w, masked=True).astype(float).filled(np.nan)
+        bands.extend(data)
+    stack = np.stack(bands).reshape(len(bands), -1).T
+    frame = pd.DataFrame(stack, columns=columns)
+    ok = frame.notna().all(axis=1).to_numpy()
+    pred = np.full(len(frame), np.nan)
+    if ok.any():
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            pred[ok] = model.predict(frame[ok])
+    return pred.reshape(int(w.height), int(w.width)).astype("float32")
