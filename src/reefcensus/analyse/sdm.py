@@ -94,6 +94,7 @@ class SDMResult:
     model: Any = field(repr=False, default=None)
     n_dropped_no_covariates: int = 0
     fold_auc: list[float] = field(default_factory=list)
+    expected_real: float = float("nan")
 
     def summary(self) -> dict[str, Any]:
         return {
@@ -105,6 +106,7 @@ class SDMResult:
             "fold_auc": self.fold_auc,
             "n_dropped_no_covariates": self.n_dropped_no_covariates,
             "importance": self.importance,
+            "expected_real": self.expected_real,
         }
 
 
@@ -117,34 +119,46 @@ def _maxent(seed: int):
 
 
 def fit_sdm(
-    covariates: pd.DataFrame, labels: ArrayLike, *, folds: int = 5, seed: int = 0
+    covariates: pd.DataFrame,
+    labels: ArrayLike,
+    *,
+    folds: int = 5,
+    seed: int = 0,
+    presence_weights: ArrayLike | None = None,
 ) -> SDMResult:
     """MaxEnt (elapid, cloglog output) with ``folds``-fold stratified cross-validation:
     mean and sd of the AUC, the point-biserial correlation of the out-of-fold predictions
     with presence, and permutation importance (drop in AUC) of each covariate on the final
-    model fitted to all points."""
+    model fitted to all points.
+
+    ``presence_weights`` (one per row, used where ``labels`` is 1; e.g. each individual's
+    p_real): each presence counts that much in the fit, in the AUCs and in the importance
+    (pseudo-absences count 1); default 1."""
     x = covariates.astype(float).reset_index(drop=True)
     y = np.asarray(labels, dtype=int)
+    w = np.ones(len(y)) if presence_weights is None else np.asarray(presence_weights, float)
+    w = np.where((y == 1) & np.isfinite(w), w, 1.0)
     keep = x.notna().all(axis=1).to_numpy()
-    x, y = x[keep].reset_index(drop=True), y[keep]
+    x, y, w = x[keep].reset_index(drop=True), y[keep], w[keep]
     oof = np.zeros(len(y))
     aucs = []
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # elapid/glmnet chatter about convergence
         for tr, te in StratifiedKFold(folds, shuffle=True, random_state=seed).split(x, y):
             m = _maxent(seed)
-            m.fit(x.iloc[tr], y[tr])
+            m.fit(x.iloc[tr], y[tr], sample_weight=w[tr].copy())
             oof[te] = m.predict(x.iloc[te])
-            aucs.append(float(roc_auc_score(y[te], oof[te])))
+            aucs.append(float(roc_auc_score(y[te], oof[te], sample_weight=w[te])))
         final = _maxent(seed)
-        final.fit(x, y)
-        base = roc_auc_score(y, final.predict(x))
+        final.fit(x, y, sample_weight=w.copy())
+        base = roc_auc_score(y, final.predict(x), sample_weight=w)
         rng = np.random.default_rng(seed)
         importance = {}
         for col in x.columns:
             shuffled = x.copy()
             shuffled[col] = rng.permutation(shuffled[col].to_numpy())
-            importance[col] = float(base - roc_auc_score(y, final.predict(shuffled)))
+            shuffled_auc = roc_auc_score(y, final.predict(shuffled), sample_weight=w)
+            importance[col] = float(base - shuffled_auc)
     r = float(pointbiserialr(y, oof)[0])
     return SDMResult(
         auc_mean=float(np.mean(aucs)),
@@ -156,7 +170,41 @@ def fit_sdm(
         model=final,
         fold_auc=aucs,
         n_dropped_no_covariates=int((~keep).sum()),
+        expected_real=float(w[y == 1].sum()),
     )
+
+
+def maxent_draws(
+    covariates: pd.DataFrame,
+    labels: ArrayLike,
+    presence_weights: ArrayLike,
+    at: pd.DataFrame,
+    *,
+    draws: int = 20,
+    seed: int = 0,
+) -> NDArray[np.float64]:
+    """MaxEnt over the counting uncertainty: ``draws`` fits, each keeping presence i with
+    probability ``presence_weights[i]`` (its p_real; independently, seeded) and every
+    pseudo-absence, each predicting suitability at ``at`` (rows with every covariate).
+    Returns (draws, len(at)); NaN rows for draws that kept fewer than 2 presences."""
+    x = covariates.astype(float).reset_index(drop=True)
+    y = np.asarray(labels, dtype=int)
+    w = np.where(y == 1, np.asarray(presence_weights, float), 1.0)
+    w = np.where(np.isfinite(w), w, 1.0)
+    keep = x.notna().all(axis=1).to_numpy()
+    x, y, w = x[keep].reset_index(drop=True), y[keep], w[keep]
+    rng = np.random.default_rng(seed)
+    out = np.full((draws, len(at)), np.nan)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        for d in range(draws):
+            rows = (y == 0) | (rng.uniform(size=len(y)) < w)
+            if (y[rows] == 1).sum() < 2:
+                continue
+            m = _maxent(seed)
+            m.fit(x[rows], y[rows])
+            out[d] = m.predict(at[list(x.columns)])
+    return out
 
 
 def predict_raster(

@@ -137,6 +137,9 @@ class SDMSection(_Section):
     label: str | None = None
     min_distance_m: float = Field(default=1.0, ge=0)
     max_distance_m: float = Field(default=3.0, gt=0)
+    #: draws over which individuals are real (each kept with its p_real): the PPM's
+    #: intervals and MaxEnt's spread carry the counting uncertainty; 0: the weighted fits only
+    draws: int = Field(default=50, ge=0)
 
 
 class SegmentSection(_Section):

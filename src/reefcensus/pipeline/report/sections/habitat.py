@@ -1,14 +1,16 @@
-"""Section ``habitat``: the predicted cover (against a simulated survey's kelp truth: its IoU)
-and the species distribution model's cross-validated AUC; the cover, rugosity and SDM maps
-and the IoU figure."""
+"""Section ``habitat``: the predicted cover (against a simulated survey's kelp truth: its IoU),
+the species distribution model's cross-validated AUC and the point-process model's
+species-habitat effects with intervals that carry the counting uncertainty, beside MaxEnt's;
+the cover, rugosity and SDM maps and the IoU figure."""
 
 from __future__ import annotations
 
 from typing import TYPE_CHECKING, Any
 
+import numpy as np
 import pandas as pd
 
-from reefcensus.pipeline.report.html import Figure
+from reefcensus.pipeline.report.html import Figure, esc, fmt, table
 from reefcensus.pipeline.report.section import Section
 
 if TYPE_CHECKING:
@@ -119,12 +121,82 @@ def render(ctx: ReportContext) -> str | None:
         parts.append(line + ".</p>")
     sdm = ctx.record("sdm")
     if "auc_mean" in sdm:
-        parts.append(
-            f"<p>MaxEnt: cross-validated AUC {sdm['auc_mean']:.3f} ± {sdm['auc_sd']:.3f} (SD "
-            f"over 5 folds), point-biserial r {sdm['correlation']:.3f} "
-            f"({sdm['n_presence']} presences, {sdm['n_absence']} pseudo-absences).</p>"
-        )
+        parts.append(sdm_html(sdm))
     return "".join(parts) or None
+
+
+def sdm_html(sdm: dict[str, Any]) -> str:
+    """MaxEnt's cross-validated AUC, and the point-process model's species-habitat effects
+    beside MaxEnt's direction, from the ``sdm`` stage's record."""
+    weighted = sdm.get("weighted_by") == "p_real"
+    by = (
+        f"each presence weighted by its p_real ({sdm['expected_real']:.1f} expected real)"
+        if weighted
+        else "every presence counted 1 (the aggregation gives no p_real)"
+    )
+    parts = [
+        f"<p>MaxEnt: cross-validated AUC {sdm['auc_mean']:.3f} ± {sdm['auc_sd']:.3f} (SD "
+        f"over 5 folds), point-biserial r {sdm['correlation']:.3f} "
+        f"({sdm['n_presence']} presences, {sdm['n_absence']} pseudo-absences; {esc(by)}).</p>"
+    ]
+    if "ppm_skipped" in sdm:
+        parts.append(f"<p>Point-process model not fitted: {esc(sdm['ppm_skipped'])}.</p>")
+    if "ppm" not in sdm:
+        return "".join(parts)
+    ppm, comp = sdm["ppm"], sdm.get("comparison", {})
+    direction = {c["covariate"]: c["maxent_direction"] for c in comp.get("covariates", [])}
+    rows = []
+    for c in ppm["coefficients"]:
+        rows.append(
+            [
+                c["covariate"],
+                fmt(c["per_sd"], 2),
+                f"{fmt(c['low'], 2)} to {fmt(c['high'], 2)}",
+                f"{fmt(c['per_sd_certain'], 2)} ({fmt(c['low_certain'], 2)} to "
+                f"{fmt(c['high_certain'], 2)})",
+                fmt(float(np.exp(c["per_sd"])), 2),
+                fmt(c["sd"], 3),
+                fmt(direction.get(c["covariate"], float("nan")), 2),
+            ]
+        )
+    header = [
+        "covariate",
+        "effect b per SD",
+        "95 % (counting uncertainty included)",
+        "every individual counted as real: b (95 %)",
+        "density ratio per SD",
+        "SD of covariate",
+        "MaxEnt suitability vs covariate (rank r)",
+    ]
+    parts.append(
+        f"<p>Point-process model (inhomogeneous Poisson, log density linear in the "
+        f"standardised covariates, over {ppm['area_m2']:.0f} m²): b is the change in log "
+        f"density per standard deviation of the covariate (a partial effect: the others "
+        f"held fixed; MaxEnt's column is the plain rank correlation). "
+        + (
+            f"Its first interval comes from {ppm['draws']} draws of which individuals are "
+            "real (each kept with its p_real); beside it, the fit that counts every "
+            "individual as real, as one association taken at face value would. An interval "
+            "that excludes 0 is an effect the survey supports whatever its uncertain "
+            "individuals turn out to be.</p>"
+            if weighted
+            else "Every individual is counted as real (no p_real), so both intervals are the "
+            "fit's own.</p>"
+        )
+        + table(header, rows, set(range(1, 7)))
+    )
+    if "rank_correlation" in comp:
+        line = (
+            f"<p>MaxEnt and the point-process model agree over the area with rank "
+            f"correlation {comp['rank_correlation']:.2f}"
+        )
+        if "maxent_range_median" in comp:
+            line += (
+                f"; over {comp['maxent_draws']} draws MaxEnt's suitability moves by a median "
+                f"{comp['maxent_range_median']:.3f} (95 % range, 0–1 scale)"
+            )
+        parts.append(line + ".</p>")
+    return "".join(parts)
 
 
 def record(ctx: ReportContext) -> dict[str, Any]:
