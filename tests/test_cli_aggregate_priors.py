@@ -279,8 +279,8 @@ def test_stationary_route_errors(world, tmp_path):
 def test_scores_from_verdicts_fit_the_verified_detections_scores(lobsters, tmp_path):
     """``--scores-from-verdicts``: the score model is the one fitted to the scores of the
     detections judged true and false (matched on detection_id), said on stderr and recorded
-    in the JSON; without --verdicts, with too few false verdicts, or with another method,
-    one error line."""
+    in the JSON; without --verdicts or with another method, one error line; with too few
+    false verdicts, a warning (tests/test_score_verdicts.py)."""
     from reefcensus.aggregate.evidence import score_model_from_verdicts
 
     d = lobsters["dir"]
@@ -301,10 +301,9 @@ def test_scores_from_verdicts_fit_the_verified_detections_scores(lobsters, tmp_p
 
     one_error_line(run(*args, "--scores-from-verdicts"), "--verdicts")
     _judged(tmp_path / "few.json", [("lobster", i, "true") for i in sample["detection_id"][:8]])
-    line = one_error_line(
-        run(*args, "--verdicts", tmp_path / "few.json", "--scores-from-verdicts"), "few.json"
-    )
-    assert "verified false" in line
+    few = run(*args, "--verdicts", tmp_path / "few.json", "--scores-from-verdicts")
+    assert few.exit_code == 0, few.output  # too few false: the scores unused, said
+    assert "warning: scores of 'lobster' not calibrated" in few.stderr  # test_score_verdicts
     one_error_line(
         run(
             *args, "--method", "dbscan", "--verdicts", tmp_path / "v.json", "--scores-from-verdicts"

@@ -387,20 +387,35 @@ def _beta_fit(x: np.ndarray) -> tuple[float, float]:
     return float(a), float(b)
 
 
+#: verified detections of each kind (true and false, with a score) that a label's score
+#: model needs; with fewer, the label's scores are not used (see :func:`score_model_gap`)
+SCORE_MODEL_MIN_EACH = 5
+
+
+def score_model_gap(n_true: int, n_false: int, min_each: int = SCORE_MODEL_MIN_EACH) -> str | None:
+    """Why ``n_true`` verified true and ``n_false`` verified false detections (with a score)
+    support no score model; ``None`` when they do (``min_each`` of each or more)."""
+    if n_true >= min_each and n_false >= min_each:
+        return None
+    return (
+        f"need at least {min_each} verified true and {min_each} verified false detections "
+        f"with a score (got {n_true} and {n_false})"
+    )
+
+
 def score_model_from_verdicts(
-    true_scores: ArrayLike, false_scores: ArrayLike, *, min_each: int = 5
+    true_scores: ArrayLike, false_scores: ArrayLike, *, min_each: int = SCORE_MODEL_MIN_EACH
 ) -> ScoreModel:
     """The :class:`ScoreModel` of verified detections' scores (``true_scores`` of those judged
     true, ``false_scores`` of those judged false; scores in [0, 1]): a Beta of each, fitted
-    by maximum likelihood (scipy).  Needs ``min_each`` verdicts of each kind."""
+    by maximum likelihood (scipy).  Needs ``min_each`` verdicts of each kind (a
+    ``ValueError`` saying so otherwise; :func:`score_model_gap` asks first)."""
     t = np.asarray(true_scores, dtype=float)
     f = np.asarray(false_scores, dtype=float)
     t, f = t[np.isfinite(t)], f[np.isfinite(f)]
-    if len(t) < min_each or len(f) < min_each:
-        raise ValueError(
-            f"need at least {min_each} verified true and {min_each} verified false detections "
-            f"with a score (got {len(t)} and {len(f)})"
-        )
+    gap = score_model_gap(len(t), len(f), min_each)
+    if gap is not None:
+        raise ValueError(gap)
     if ((t < 0) | (t > 1)).any() or ((f < 0) | (f > 1)).any():
         raise ValueError("scores must be in [0, 1]")
     return ScoreModel(
@@ -417,11 +432,14 @@ def score_model_from_verdicts(
 
 def score_models_from_annotations(
     table, path: str | PathLike[str], *, field: str | None = None
-) -> dict[str, ScoreModel]:
+) -> tuple[dict[str, ScoreModel], dict[str, dict[str, Any]]]:
     """Each label's :class:`ScoreModel` from the scores of its detections in ``table``
     (``detection_id, label, score``) judged true and false in the annotation file ``path``
-    (matched on ``detection_id``).  A missing column, an unreadable file or a label with too
-    few verdicts is an :class:`~reefcensus.errors.InputError` naming the file and ``field``."""
+    (matched on ``detection_id``), and the labels whose verdicts support none: label ->
+    ``{"dropped": why, "verified_true", "verified_false", "min_each"}`` (fewer than
+    :data:`SCORE_MODEL_MIN_EACH` of a kind: that label's scores are not used, its
+    detections weighed alike).  A missing column, an unreadable file or a score outside
+    [0, 1] is an :class:`~reefcensus.errors.InputError` naming the file and ``field``."""
     from pathlib import Path
 
     from reefcensus.annotate.store import detection_verdicts
@@ -446,13 +464,24 @@ def score_models_from_annotations(
     rows = table[["detection_id", "label", "score"]].merge(
         judged[["detection_id", "verdict"]], on="detection_id"
     )
-    models = {}
+    models, dropped = {}, {}
     for label in sorted(table["label"].astype(str).unique()):
         mine = rows[rows["label"].astype(str) == label]
         score = mine["score"].to_numpy(float)
         true = (mine["verdict"] == "true").to_numpy()
+        n_true = int(np.isfinite(score[true]).sum())
+        n_false = int(np.isfinite(score[~true]).sum())
+        gap = score_model_gap(n_true, n_false)
+        if gap is not None:
+            dropped[label] = {
+                "dropped": gap,
+                "verified_true": n_true,
+                "verified_false": n_false,
+                "min_each": SCORE_MODEL_MIN_EACH,
+            }
+            continue
         try:
             models[label] = score_model_from_verdicts(score[true], score[~true])
         except ValueError as exc:
             raise InputError(path, f"{label!r}: {exc}", field=field) from None
-    return models
+    return models, dropped

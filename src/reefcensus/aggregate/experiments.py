@@ -276,11 +276,14 @@ def evidence_priors(sim, seed: int, *, urchins: int = 100, verified: int = 0) ->
     3-15 raw images each, detected with the survey's true P_D (the P_D prior), and, with
     ``verified`` > 0, that many of the survey's detections drawn at random and verified (true
     or false as the simulation says): the false-alarm prior from the verdicts, and the score
-    distributions of the verified true and false detections (when each has 5 or more)."""
+    distributions of the verified true and false detections (when each has 5 or more, as
+    ``--scores-from-verdicts`` asks; otherwise ``score_model_dropped`` says why, and the
+    scores are unused)."""
     from reefcensus.aggregate.evidence import (
         false_alarm_prior_from_verdicts,
         p_detect_prior_from_views,
         score_model_from_verdicts,
+        score_model_gap,
     )
 
     rng = np.random.default_rng(seed + 7919)
@@ -297,9 +300,14 @@ def evidence_priors(sim, seed: int, *, urchins: int = 100, verified: int = 0) ->
         out["false_alarms_gamma"] = false_alarm_prior_from_verdicts(
             int((~false).sum()), int(false.sum()), detections=len(det), images=len(sim.footprints)
         ).params
-        if "score" in pick and min(int(false.sum()), int((~false).sum())) >= 5:
+        if "score" in pick:  # the command's rule: 5 of each, else the scores unused, said
             scores = pick["score"].to_numpy(float)
-            out["score_model"] = score_model_from_verdicts(scores[~false], scores[false])
+            ok = np.isfinite(scores)
+            gap = score_model_gap(int((ok & ~false).sum()), int((ok & false).sum()))
+            if gap is None:
+                out["score_model"] = score_model_from_verdicts(scores[~false], scores[false])
+            else:
+                out["score_model_dropped"] = gap
     return out
 
 
@@ -514,6 +522,7 @@ def calibration(
             elif name != "bayes":
                 verified = 0 if name == "bayes-urchins" else 40
                 priors = evidence_priors(sim, seed, verified=verified)
+            scores_dropped = priors.pop("score_model_dropped", None)
             if name == "bayes-evidence-sigma2":
                 priors["learn_sigma2"] = True
             by = aggregate(
@@ -538,6 +547,9 @@ def calibration(
             extra["rhat"] = lab.get("abundance_rhat", np.nan)
             check = lab.get("model_check") or {}
             extra["check_p"] = check.get("p_value", np.nan)
+            if name.startswith("bayes-evidence"):  # the score model fitted, or why not
+                extra["scores_calibrated"] = scores_dropped is None
+                extra["scores_dropped"] = scores_dropped or ""
             estimates.append(
                 (
                     BAYES_METHODS[name],
@@ -626,5 +638,7 @@ def calibration_summary(table: pd.DataFrame) -> pd.DataFrame:
         hota=("hota", "mean") if "hota" in table else ("error", lambda e: np.nan),
     ).reset_index()
     out["mean_width"] = out["mean_width"] - g["low_95"].mean().to_numpy()
+    if "scores_calibrated" in table:  # the share of surveys whose verdicts gave a score model
+        out["scores_calibrated"] = g["scores_calibrated"].agg(_coverage).to_numpy()
     out["bias_pct"] = 100 * out["bias"] / out["truth"]
     return out

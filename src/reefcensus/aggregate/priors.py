@@ -81,6 +81,15 @@ def _score_note(model, label: str) -> str:
     )
 
 
+def _no_score_note(gap: dict[str, Any], label: str, flag: str) -> str:
+    return (
+        f"warning: scores of {label!r} not calibrated ({flag}): {gap['verified_true']} "
+        f"verified true and {gap['verified_false']} verified false with a score, "
+        f"{gap['min_each']} of each needed; its detections are weighed alike, their scores "
+        "unused (as without the option)"
+    )
+
+
 def _p_detect_from_stationary(
     settings: BayesSettings,
     evidence: list[pd.DataFrame],
@@ -150,7 +159,10 @@ def priors_from_settings(
     ``false_alarm_prior = "from-verdicts"``: each label's, from its usable detections
     (status hit) in ``len(footprints)`` images and the verdicts
     (:func:`~reefcensus.aggregate.evidence.false_alarm_prior_from_annotations`);
-    ``scores_from_verdicts``: each label's score model.  ``verdicts`` relative to ``base``;
+    ``scores_from_verdicts``: each label's score model; a label with fewer than 5 verified
+    true or 5 verified false detections gets none (its scores unused, as without the
+    option), a ``warning:`` note and ``score_model = {"dropped": why, ...}`` in its record.
+    ``verdicts`` relative to ``base``;
     ``names``: the input files, ``name``: how a setting is called where it was given
     (``"aggregate.verdicts"``, ``"--verdicts"``), both for the errors."""
     from reefcensus.aggregate.evidence import (
@@ -201,10 +213,10 @@ def priors_from_settings(
     usable = (
         localised["status"] == "hit" if "status" in localised else pd.Series(True, labels.index)
     )
-    models = (
+    models, dropped = (
         score_models_from_annotations(localised, verdicts, field=name("scores_from_verdicts"))
         if settings.scores_from_verdicts
-        else {}
+        else ({}, {})
     )
     for label in sorted(labels.unique()):
         priors, record = base_priors, out.records.setdefault(label, {})
@@ -223,6 +235,10 @@ def priors_from_settings(
             priors = replace(priors, score_model=models[label])
             out.notes.append(_score_note(models[label], label))
             record["score_model"] = models[label].record()
+        elif label in dropped:  # too few verdicts: the scores unused, said and recorded
+            note = _no_score_note(dropped[label], label, name("scores_from_verdicts"))
+            out.notes.append(note)
+            record["score_model"] = {**dropped[label], "note": note}
         out.label_priors[label] = priors
     return out
 

@@ -43,8 +43,8 @@ _USE = {
     "the data alone pin P_D down poorly, and where the detector finds those targets about as "
     "well as the animals counted (else lower --stationary-weight); it needs --survey",
     "false_alarm_prior": ". Use it when a person has verified a random sample of the detections",
-    "scores_from_verdicts": " (needs 5 of each with a score). Use it when the detector's "
-    "scores separate true from false detections",
+    "scores_from_verdicts": " (5 of each with a score; a label with fewer: its scores unused, "
+    "with a warning). Use it when the detector's scores separate true from false detections",
     "learn_sigma2": ". Use it when σ² is not known from tagged or tracked animals",
 }
 

@@ -243,6 +243,10 @@ def aggregate_by_label(
         summary[label] = _label_summary(res, label, method, settings, derived)
         if label in notes:
             summary[label]["note"] = notes[label]
+        uncalibrated = derived.get("score_model", {}).get("note")  # too few verdicts: said
+        if uncalibrated:
+            said = summary[label].get("note")
+            summary[label]["note"] = f"{said}; {uncalibrated}" if said else uncalibrated
         if res.abundance_pmf is not None:
             posteriors.append(res.abundance_pmf.assign(label=label))
     for label in nothing:
