@@ -107,6 +107,7 @@ def raster_quadrature(paths: list[str], *, max_points: int = MAX_QUADRATURE_POIN
     has = count > 0
     index = np.full((hb, wb), -1, dtype=np.int64)
     index[has] = np.arange(int(has.sum()))
+    assert transform is not None  # paths is not empty: the first raster's grid
     cell_area = abs(transform.a * transform.e - transform.b * transform.d)
     cov = pd.DataFrame((sums[:, has] / count[has]).T, columns=names)
     return Quadrature(cov, count[has] * cell_area, transform, stride, index)

@@ -69,6 +69,7 @@ def _point_process(ctx: Context, p_xy, p_real, maxent, cov, labels, weights) -> 
     from reefcensus.analyse.sdm import maxent_draws
 
     sc, seed = ctx.config.sdm, ctx.config.seed
+    assert sc is not None  # run() returned early without an [sdm] section
     paths = [str(ctx.out / "complexity.tif")]
     try:
         quad = raster_quadrature(paths)
