@@ -239,9 +239,30 @@ def _lobster_verdicts(cwd: Path) -> None:
         store.update(a["id"], {"verdict": "false" if false else "true"})
 
 
+def _few_lobster_verdicts(cwd: Path) -> None:
+    """few.json: 20 verified true and 3 verified false detections (the first of each, by
+    detection_id) of the simulated lobster survey of seed 4: too few false for a score
+    model."""
+    from reefcensus.annotate.store import AnnotationStore
+    from reefcensus.simulate.pointprocess import simulate_point_process
+
+    det = simulate_point_process("lobster", seed=4).detections
+    false = det["is_false_positive"].astype(bool)
+    rows = [(i, "true") for i in det[~false]["detection_id"][:20]]
+    rows += [(i, "false") for i in det[false]["detection_id"][:3]]
+    store = AnnotationStore(cwd / "few.json", {"img": (640, 480)}, ["individual"])
+    for k, (i, verdict) in enumerate(rows):
+        a = store.add(
+            {"image_id": "img", "label": "individual", "u": 10.0 + k, "v": 10.0,
+             "detection_id": int(i)}
+        )  # fmt: skip
+        store.update(a["id"], {"verdict": verdict})
+
+
 SETUPS = {
     "urchin_views": _urchin_views,
     "lobster_verdicts": _lobster_verdicts,
+    "few_lobster_verdicts": _few_lobster_verdicts,
     "bad_navigation": _bad_navigation,
     "true_urchins": _true_urchins,
 }
