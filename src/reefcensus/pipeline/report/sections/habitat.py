@@ -106,7 +106,9 @@ def raster_maps(ctx: ReportContext) -> list[Figure]:
             pts[["x", "y"]].to_numpy(float),
             points_label=f"{lab or 'individual'} presences",
         )
+        weighted = ctx.record("sdm").get("weighted_by") == "p_real"
         caption = "Species distribution model (MaxEnt): habitat suitability, with the presences"
+        caption += " (weighted by p_real in the fit)" if weighted else ""
         maps.append(Figure(caption, path))
     return maps
 
