@@ -134,7 +134,7 @@ def sdm_html(sdm: dict[str, Any]) -> str:
     by = (
         f"each presence weighted by its p_real ({sdm['expected_real']:.1f} expected real)"
         if weighted
-        else "every presence counted 1 (the aggregation gives no p_real)"
+        else "every presence counted 1: the aggregation gives no p_real"
     )
     parts = [
         f"<p>MaxEnt: cross-validated AUC {sdm['auc_mean']:.3f} ± {sdm['auc_sd']:.3f} (SD "
