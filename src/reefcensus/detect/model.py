@@ -276,15 +276,9 @@ def resolve_checkpoint(name_or_path: str | PathLike[str]) -> Path:
     return resolve_bundled(name_or_path, "reefcensus.detect", "checkpoint")
 
 
-def load_checkpoint(name_or_path: str | PathLike[str], *, device=None):
-    """``(model, spec, meta)`` from a checkpoint file or a bundled checkpoint's name.
-
-    The model is in eval mode on ``device`` (chosen at run time when None); ``meta`` holds
-    the training config and history.
-    """
+def _checked_payload(name_or_path: str | PathLike[str]) -> tuple[Path, dict, DetectorSpec]:
+    """The checkpoint file, its payload and its spec, each checked (no model built)."""
     torch, _ = require_torch("Loading a checkpoint")
-    from reefcensus.torch_utils import choose_device
-
     path = resolve_checkpoint(name_or_path)
     payload = load_payload(path, torch)
     if not isinstance(payload, dict) or payload.get("format") != CHECKPOINT_FORMAT:
@@ -305,6 +299,24 @@ def load_checkpoint(name_or_path: str | PathLike[str], *, device=None):
         spec = DetectorSpec.from_dict(payload["spec"])
     except (TypeError, ValueError, KeyError) as e:
         raise InputError(path, f"bad detector spec: {e}", field="spec") from e
+    return path, payload, spec
+
+
+def checkpoint_spec(name_or_path: str | PathLike[str]) -> DetectorSpec:
+    """The spec of a checkpoint (its labels, backbone, tile size), without building the
+    model: what checking a ``pipeline.toml`` against the detector needs."""
+    return _checked_payload(name_or_path)[2]
+
+
+def load_checkpoint(name_or_path: str | PathLike[str], *, device=None):
+    """``(model, spec, meta)`` from a checkpoint file or a bundled checkpoint's name.
+
+    The model is in eval mode on ``device`` (chosen at run time when None); ``meta`` holds
+    the training config and history.
+    """
+    from reefcensus.torch_utils import choose_device
+
+    path, payload, spec = _checked_payload(name_or_path)
     model = build_detector(spec)
     state = {k: v.float() if v.is_floating_point() else v for k, v in payload["state_dict"].items()}
     model.load_state_dict(state)

@@ -18,6 +18,7 @@ from reefcensus.formats.tables import (
     iso8601_seconds,
     iter_csv_text,
     numeric_columns,
+    refuse_semicolon_csv,
     reject_wrong_width,
 )
 from reefcensus.formats.validate import validate_fields
@@ -107,6 +108,7 @@ def _csv_header(
     present = {f: mapping.get(f, f) for f in CSV_FIELDS if mapping.get(f, f) in raw.columns}
     for f, col in mapping.items():
         if col not in raw.columns:
+            refuse_semicolon_csv(path)
             raise InputError(
                 path,
                 f"mapped column {col!r} (for {f}) is not in the file",
@@ -117,6 +119,7 @@ def _csv_header(
     pairs = [("northing", "easting"), ("x", "y"), ("latitude", "longitude")]
     position = next((p for p in pairs if p[0] in present and p[1] in present), None)
     if position is None:
+        refuse_semicolon_csv(path)
         raise InputError(
             path,
             "no position columns",

@@ -16,7 +16,7 @@ from pathlib import Path
 from typing import Any
 
 from reefcensus.errors import InputError
-from reefcensus.formats.tables import check_utf8_head, read_head
+from reefcensus.formats.tables import check_utf8_head, read_head, refuse_semicolon_csv
 
 
 @dataclass(frozen=True, kw_only=True)
@@ -126,6 +126,7 @@ def resolve(path: str | PathLike[str], kind: str, format: str = "auto") -> Forma
         if found is None:
             check_utf8_head(path, k.utf8_expected)
             _refuse_empty(Path(path))
+            refuse_semicolon_csv(path)
             raise InputError(
                 path, f"cannot tell the {k.noun} format", field="format", expected=expected
             )
@@ -153,6 +154,7 @@ def detect(path: str | PathLike[str]) -> Format:
             return found
     check_utf8_head(path, "a text format (navigation, calibration, annotations; or pass --format)")
     _refuse_empty(path)
+    refuse_semicolon_csv(path)
     raise InputError(
         path,
         "not a file reefcensus recognises",

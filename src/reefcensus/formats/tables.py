@@ -495,12 +495,44 @@ def reject_wrong_width(df: pd.DataFrame, rejects: Rejects) -> np.ndarray:
     return keep
 
 
+#: what a CSV saved by a spreadsheet in a European locale must become
+COMMA_CSV_EXPECTED = (
+    "a CSV with ',' between columns and '.' as the decimal mark: save it again with ',' as "
+    "the field delimiter and '.' as the decimal separator (LibreOffice: Save As, Text CSV, "
+    "Edit filter settings; Excel: CSV in an English locale), or convert it with pandas: "
+    "pd.read_csv(path, sep=';', decimal=',').to_csv(new_path, index=False)"
+)
+
+
+def refuse_semicolon_csv(path: str | PathLike[str]) -> None:
+    """An :class:`InputError` for a CSV whose columns are separated by ``;`` (a spreadsheet's
+    CSV in a European locale, usually with ``,`` as the decimal mark), saying what was found
+    and what to do; nothing for any other file."""
+    head = read_head(path)
+    if head is None:
+        return
+    lines = [line for line in split_lines(head)[:20] if line.strip()]
+    if not lines or lines[0].count(";") == 0 or lines[0].count(";") <= lines[0].count(","):
+        return
+    comma = next((m.group(0) for line in lines[1:] if (m := re.search(r"\d+,\d+", line))), None)
+    decimal = f", and ',' as the decimal mark ({comma!r} on line 2 or after)" if comma else ""
+    raise InputError(
+        path,
+        f"the columns are separated by ';' (line 1 is {lines[0][:60]!r}){decimal}: a "
+        "European-locale CSV, which reefcensus does not read",
+        line=1,
+        expected=COMMA_CSV_EXPECTED,
+    )
+
+
 def require_columns(
     df: pd.DataFrame, path: str | PathLike[str], required: list[str], what: str
 ) -> None:
-    """Raise naming the first missing column of a table read from ``path``."""
+    """Raise naming the first missing column of a table read from ``path`` (saying so when
+    the file is a ``;``-separated European CSV)."""
     missing = [c for c in required if c not in df.columns]
     if missing:
+        refuse_semicolon_csv(path)
         found = [c for c in df.columns if c != "_line"]
         raise InputError(
             path,

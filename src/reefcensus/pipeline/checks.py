@@ -10,6 +10,7 @@ Errors are :class:`~reefcensus.survey.checks.Finding` objects like the survey's 
 from __future__ import annotations
 
 import difflib
+import json
 from pathlib import Path
 from typing import TYPE_CHECKING, Literal
 
@@ -25,41 +26,104 @@ if TYPE_CHECKING:
 SIGMA2_MAX_M2_PER_S = 1.0
 
 
-def check_config(cfg: PipelineConfig, survey: Survey, *, base: Path) -> list[Finding]:
+#: the labels the detections stage found, by the fingerprint of its input (``.state/``)
+LABELS_CACHE = "labels.json"
+
+
+def check_config(
+    cfg: PipelineConfig, survey: Survey, *, base: Path, state: Path | None = None
+) -> list[Finding]:
     """Every check of the settings against the survey and the labels the detections will
-    carry (the detector's, or the detections file's)."""
+    carry (the detector's, or the detections file's; read from ``state``'s
+    :data:`LABELS_CACHE` when the input's content is the one they were found in)."""
     found = check_sizes(cfg, survey)
     found += check_sigma2(cfg)
-    labels, source = detection_labels(cfg, base)
+    found += check_aggregate_units(cfg, survey)
+    labels, source = detection_labels(cfg, base, state=state)
     if labels is not None:
         detector = cfg.detections.checkpoint is not None and cfg.detections.path is None
         found += check_labels(cfg, labels, source, detector=detector)
     return found
 
 
-def detection_labels(cfg: PipelineConfig, base: Path) -> tuple[set[str] | None, str]:
-    """The labels the detections stage can give: the detector checkpoint's, or those in the
-    detections file; None where neither can be read here (the stage then says why)."""
+def labels_input(cfg: PipelineConfig, base: Path) -> tuple[Path, str] | None:
+    """The file the detections' labels come from (the checkpoint, or the detections file)
+    and what it is ("detector NAME", "detections file NAME"); none when neither is set or
+    the checkpoint is not found (the detections stage then says why)."""
     from reefcensus.errors import InputError
 
     dc = cfg.detections
+    if dc.checkpoint is not None and dc.path is None:
+        from reefcensus.torch_utils import resolve_bundled
+
+        ckpt = Path(dc.checkpoint)
+        if not ckpt.is_absolute() and (base / ckpt).is_file():
+            ckpt = base / ckpt
+        try:
+            return resolve_bundled(ckpt, "reefcensus.detect", "checkpoint"), (
+                f"detector {dc.checkpoint}"
+            )
+        except (InputError, OSError):
+            return None
+    if dc.path is not None:
+        path = dc.path if dc.path.is_absolute() else base / dc.path
+        return path, f"detections file {path.name}"
+    return None
+
+
+def labels_key(path: Path, cfg: PipelineConfig) -> str:
+    """What the labels found in ``path`` depend on: its content and the format it is read as."""
+    from reefcensus.pipeline.stage import file_fingerprint
+
+    return f"{file_fingerprint(path)}|{cfg.detections.format}"
+
+
+def remember_labels(state: Path, key: str, labels: set[str]) -> None:
+    """Keep the labels found in an input (by :func:`labels_key`) for the next run's checks."""
+    from reefcensus.fileio import write_text
+
+    state.mkdir(parents=True, exist_ok=True)
+    write_text(state / LABELS_CACHE, json.dumps({"key": key, "labels": sorted(labels)}))
+
+
+def _remembered(state: Path | None, key: str) -> set[str] | None:
     try:
-        if dc.checkpoint is not None and dc.path is None:
-            from reefcensus.detect.predict import Detector
+        found = json.loads((state / LABELS_CACHE).read_text()) if state is not None else None
+    except (OSError, ValueError):
+        return None
+    if isinstance(found, dict) and found.get("key") == key:
+        return {str(x) for x in found.get("labels", [])}
+    return None
 
-            ckpt = Path(dc.checkpoint)
-            if not ckpt.is_absolute() and (base / ckpt).is_file():
-                ckpt = base / ckpt
-            return set(Detector.load(str(ckpt), device="cpu").labels), f"detector {dc.checkpoint}"
-        if dc.path is not None:
-            from reefcensus.formats import read_annotations
 
-            path = dc.path if dc.path.is_absolute() else base / dc.path
-            table = read_annotations(path, dc.format).table
-            return set(table["label"].astype(str)), f"detections file {path.name}"
+def detection_labels(
+    cfg: PipelineConfig, base: Path, *, state: Path | None = None
+) -> tuple[set[str] | None, str]:
+    """The labels the detections stage can give: the detector checkpoint's (from its spec,
+    no model built), or those in the detections file; the ones a run in ``state`` found
+    when the input's content has not changed since; None where neither can be read here
+    (the detections stage then says why)."""
+    from reefcensus.errors import InputError
+
+    found = labels_input(cfg, base)
+    if found is None:
+        return None, ""
+    path, source = found
+    key = labels_key(path, cfg)
+    cached = _remembered(state, key)
+    if cached is not None:
+        return cached, source
+    try:
+        if cfg.detections.path is None:
+            from reefcensus.detect.model import checkpoint_spec
+
+            return set(checkpoint_spec(path).labels), source
+        from reefcensus.formats import read_annotations
+
+        table = read_annotations(path, cfg.detections.format).table
+        return set(table["label"].astype(str)), source
     except (InputError, OSError):
         return None, ""  # the detections stage gives the error, with its context
-    return None, ""
 
 
 def _did_you_mean(label: str, labels: set[str]) -> str:
@@ -163,3 +227,46 @@ def check_sigma2(cfg: PipelineConfig) -> list[Finding]:
             "aggregate.sigma2_m2_per_s",
         )
     ]
+
+
+#: the largest value of each [aggregate] setting that is not a unit mistake, with the unit
+#: expected and the mistake it would be (the localisation error's learnt range ends at 2 m)
+AGGREGATE_MAX = {
+    "localisation_sd_m": (2.0, "m", "cm?"),
+    "stationary_radius_m": (5.0, "m", "cm?"),
+    "density_per_m2": (100.0, "per m²", "per hectare?"),
+}
+
+
+def check_aggregate_units(cfg: PipelineConfig, survey: Survey) -> list[Finding]:
+    """[aggregate] lengths, areas and densities in the wrong unit: a localisation error or a
+    stationary radius in cm (100 times too large), a density per hectare (10,000 times), a
+    footprint area in cm² (larger than the whole survey)."""
+    ac, out = cfg.aggregate, []
+    given = ac.model_fields_set
+    for key, (most, unit, mistake) in AGGREGATE_MAX.items():
+        v = getattr(ac, key, None)
+        if key in given and v is not None and float(v) > most:
+            out.append(
+                Finding(
+                    "error",
+                    "units",
+                    f"aggregate.{key} = {float(v):g} is over {most:g} {unit}: {unit} "
+                    f"expected ({mistake})",
+                    f"aggregate.{key}",
+                )
+            )
+    area = getattr(ac, "footprint_area_m2", None)
+    size = _survey_size_m(survey)
+    if "footprint_area_m2" in given and area is not None and size is not None:
+        if float(area) > size[0] * size[1]:
+            out.append(
+                Finding(
+                    "error",
+                    "units",
+                    f"aggregate.footprint_area_m2 = {float(area):g} m² is larger than the whole "
+                    f"survey ({size[0]:.1f} m x {size[1]:.1f} m): m² expected (cm²?)",
+                    "aggregate.footprint_area_m2",
+                )
+            )
+    return out

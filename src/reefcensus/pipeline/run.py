@@ -87,7 +87,9 @@ def run_pipeline(
     survey = load_survey(survey_toml)  # a survey that cannot be read leaves no folder behind
     findings = check_survey(survey, output_dir=out)  # units, signs, offsets: before stage 1
     raise_first_error(findings, survey_toml)
-    settings = check_config(config, survey, base=config_dir or Path(survey_toml).parent)
+    settings = check_config(
+        config, survey, base=config_dir or Path(survey_toml).parent, state=out / ".state"
+    )
     raise_first_error(settings, None)  # the error names the pipeline.toml key
     findings += settings
     out.mkdir(parents=True, exist_ok=True)

@@ -52,9 +52,11 @@ class Finding:
 def check_survey(survey: Survey, *, output_dir: str | Path | None = None) -> list[Finding]:
     """Every check of this module on ``survey`` (and, given ``output_dir``, that a run's
     outputs will not be mixed with the survey's inputs)."""
-    from reefcensus.survey.config import load_config
+    cfg = survey.config  # the survey.toml as load_survey read it (not parsed again)
+    if cfg is None and survey.config_path is not None:
+        from reefcensus.survey.config import load_config
 
-    cfg = load_config(survey.config_path) if survey.config_path is not None else None
+        cfg = load_config(survey.config_path)
     found: list[Finding] = []
     found += check_lever_arms(survey)
     found += check_extent(survey)

@@ -82,6 +82,8 @@ class Survey:
     #: what a camera-pose export says of itself: ``reference_check`` (placed cameras against
     #: their GPS references), ``rig`` (placed baselines), ``chunk_transform``
     pose_checks: dict[str, Any] = field(default_factory=dict)
+    #: the validated ``survey.toml`` it was read from (none for a survey built in code)
+    config: SurveyConfig | None = None
 
     @cached_property
     def mesh(self):
@@ -339,6 +341,7 @@ def load_survey(path: str | Path) -> Survey:
     return Survey(
         name=s.name,
         config_path=toml,
+        config=cfg,
         crs=crs,
         cameras=cameras,
         images=images.reset_index(drop=True)[IMAGE_COLUMNS],
