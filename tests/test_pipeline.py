@@ -353,6 +353,7 @@ def test_report_gives_methods_intervals_and_caveats(detector_run):
     import html as html_lib
     import re
 
+    from reefcensus.pipeline.report.html import sig
     from reefcensus.stats import mean_interval
 
     out, record = detector_run
@@ -364,7 +365,7 @@ def test_report_gives_methods_intervals_and_caveats(detector_run):
         "Methods and parameters",
         f"score threshold: {cfg['detections']['score_threshold']:g}",
         "EPSG:32755",
-        str(record["stages"]["detections"]["checkpoint"]),
+        f"sha256 {record['stages']['detections']['checkpoint_sha256']}",
         f"{cfg['quadrats']['grid_m']:g} m squares",
         f"detections within {cfg['aggregate']['stationary_radius_m']:g} m are one",
         run["versions"]["numpy"],
@@ -382,13 +383,14 @@ def test_report_gives_methods_intervals_and_caveats(detector_run):
         if s["method"] != "stationary":  # exact: no interval of its own, so the count's
             assert "exact Poisson 95 % interval of the count" in page
             assert f"σ² {cfg['aggregate']['sigma2_m2_per_s']:g} m² s⁻¹" in page
-    assert "<td class='n'>–</td>" not in (out / "report.html").read_text()
+    assert str(record["stages"]["detections"]["checkpoint"]) not in page  # a hash, no path
+    assert re.search(r"<td class='n'[^>]*>–</td>", (out / "report.html").read_text()) is None
     assert set(run["abundance"]) == set(record["summary"])  # and the same in run.json
     assert all(a["low"] <= a["count"] <= a["high"] for a in run["abundance"].values())
     # density: the t interval of the quadrat densities
     d = pd.read_csv(out / "densities.csv")
     r = mean_interval(d.loc[d["label"] == "urchin", "density_per_m2"])
-    assert f"{r['low']:.3f} – {r['high']:.3f}" in page
+    assert f"{sig(r['low'])} – {sig(r['high'])}" in page
     for label in d["label"].unique():
         assert f"fig_density_{label}.png" in page and (out / f"fig_density_{label}.png").exists()
     # caveats: the rejected urchins in raw images, in plain words, with their number

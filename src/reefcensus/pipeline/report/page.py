@@ -9,7 +9,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from reefcensus.fileio import write_text
-from reefcensus.pipeline.report.html import esc
+from reefcensus.pipeline.report.html import SORT_SCRIPT, esc
 
 if TYPE_CHECKING:
     from reefcensus.pipeline.config import PipelineConfig
@@ -29,7 +29,16 @@ max-width:100%}
 figure img{width:100%;height:auto;border:1px solid #eee}
 figcaption{font-size:0.9em;color:#333}
 pre{overflow-x:auto;background:#f6f6f6;padding:0.6em;font-size:0.85em}
-.caveat{background:#fff8e5}"""
+.caveat{background:#fff8e5}
+.quote{background:#eef6ee;padding:0.4em 0.6em}
+.hint{font-size:0.85em;color:#555;margin:0.2em 0}
+th[tabindex]{cursor:pointer}
+@media (max-width:40em){table.stack,table.stack tbody,table.stack tr,table.stack td{
+display:block}
+table.stack thead{display:none}
+table.stack tr{border:1px solid #ccc;margin:0 0 0.5em;padding:0.2em 0}
+table.stack td{border:none;padding:1px 7px;text-align:left;white-space:normal}
+table.stack td::before{content:attr(data-label) ": ";font-weight:600}}"""
 
 
 @dataclass(frozen=True)
@@ -66,7 +75,10 @@ def write_report(ctx: ReportContext, sections: Sequence[Section] | None = None) 
         # no favicon: a browser would ask the server for /favicon.ico and log a 404
         '<link rel="icon" href="data:,">\n'
         f"<title>reefcensus report: {name}</title>\n<style>{STYLE}</style>\n"
-        f"</head><body><h1>{name}</h1>\n" + "\n".join(body) + "\n</body></html>\n"
+        f"</head><body><h1>{name}</h1>\n"
+        + "\n".join(body)
+        + (f"\n<script>{SORT_SCRIPT}</script>" if "class='sortable'" in "".join(body) else "")
+        + "\n</body></html>\n"
     )
     path = ctx.out / "report.html"
     write_text(path, page)
@@ -75,7 +87,8 @@ def write_report(ctx: ReportContext, sections: Sequence[Section] | None = None) 
 
 def pipeline_toml(config: PipelineConfig, base: Path | None) -> str:
     """The run's settings as a ``pipeline.toml`` that ``reefcensus run --config`` reads back
-    (absolute paths; unset values left out; a section switched off noted as a comment)."""
+    from any folder (every file by its absolute path; unset values left out; a section
+    switched off noted as a comment)."""
     import tomli_w
 
     def clean(v: Any) -> Any:
@@ -87,9 +100,18 @@ def pipeline_toml(config: PipelineConfig, base: Path | None) -> str:
 
     settings = config.model_dump(mode="json")
     doc = clean(settings)
-    path = config.detections.path
-    if path is not None and base is not None and not path.is_absolute():
-        doc["detections"]["path"] = str((base / path).resolve())
+    for section, key, rel in (
+        ("detections", "path", base),  # relative to the pipeline config's folder
+        ("aggregate", "verdicts", base),
+        ("detections", "checkpoint", None),  # a file relative to where the run was started
+        ("segment", "checkpoint", None),
+    ):
+        v = (doc.get(section) or {}).get(key)
+        if v is None or Path(v).is_absolute():
+            continue
+        p = Path(v) if rel is None else rel / v
+        if rel is not None or p.is_file():  # a checkpoint's bundled name stays a name
+            doc[section][key] = str(p.resolve())
     off = [k for k, v in settings.items() if v is None]
     head = "".join(
         f"# [{k}] was switched off in this run (in the Python API: {k}=None)\n" for k in off

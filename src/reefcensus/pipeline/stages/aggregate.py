@@ -125,9 +125,13 @@ def _nothing_found(label: str, method: str) -> dict[str, Any]:
     }
 
 
-def _write(out: Path, survey, individuals, hyps, rejected, posteriors) -> tuple[Any, Any]:
+def _write(
+    out: Path, survey, individuals, hyps, rejected, posteriors, still: set[str]
+) -> tuple[Any, Any]:
     """The stage's outputs; returns (individuals, rejected).  No label at all (nothing was
-    found) writes the same files, empty."""
+    found) writes the same files, empty.  The ``tracks`` layer holds the mobile labels'
+    individuals seen more than once; a stationary label (``still``) has none: an urchin's
+    detections are one place, not a path."""
     from reefcensus.aggregate.result import HYPOTHESIS_COLUMNS, INDIVIDUAL_COLUMNS
     from reefcensus.fileio import atomic_path
     from reefcensus.formats.tables import empty_rejected
@@ -138,7 +142,7 @@ def _write(out: Path, survey, individuals, hyps, rejected, posteriors) -> tuple[
     rejected = rejected or [empty_rejected()]
     ind = pd.concat(individuals, ignore_index=True)
     layers = {"individuals": ind.drop(columns="track")}
-    tracks = ind[ind["track"].notna()]
+    tracks = ind[ind["track"].notna() & ~ind["label"].astype(str).isin(still)]
     if len(tracks):
         import geopandas as gpd
 
@@ -247,7 +251,13 @@ def aggregate_by_label(
             posteriors.append(res.abundance_pmf.assign(label=label))
     for label in nothing:
         summary[label] = _nothing_found(label, ac.methods.get(label, ac.default))
-    ind, rej = _write(out, survey, individuals, hyps, rejected, posteriors)
+    still = {  # counted as stationary, or only ever seen in the mosaic
+        label
+        for label in labels
+        if method_of[label] == "stationary"
+        or ("source" in loc and (loc.loc[loc["label"] == label, "source"] == "mosaic").all())
+    }
+    ind, rej = _write(out, survey, individuals, hyps, rejected, posteriors, still)
     used = sum(len(i) for i in ind["detection_ids"])
     return {
         "rows_in": len(loc),
@@ -355,7 +365,8 @@ STAGE = Stage(
     inputs=_inputs,
     upstream=("detections", "localise", "confirm"),
     outputs={
-        "individuals.gpkg": "individuals (points) and the tracks of mobile ones (QGIS)",
+        "individuals.gpkg": "individuals (points) and, layer tracks, the paths of the mobile "
+        "labels' individuals seen more than once (not of stationary labels) (QGIS)",
         "individuals.parquet": "individuals: position, label, detections aggregated",
         "hypotheses.csv": "ranked association hypotheses (abundance, score) per group",
         "aggregate_rejected.csv": "detections not aggregated into an individual, with the reason",

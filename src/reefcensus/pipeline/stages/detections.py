@@ -17,7 +17,8 @@ import numpy as np
 import pandas as pd
 
 from reefcensus.errors import InputError
-from reefcensus.pipeline.stage import Context, Methods, Stage
+from reefcensus.pipeline.checks import labels_key, remember_labels
+from reefcensus.pipeline.stage import Context, Methods, Stage, file_fingerprint
 from reefcensus.progress import progress
 
 if TYPE_CHECKING:
@@ -76,6 +77,7 @@ def run(ctx: Context) -> dict:
     from reefcensus.formats import read_annotations
 
     res = read_annotations(path, dc.format)
+    remember_labels(ctx.out / ".state", labels_key(path, ctx.config), set(res.table["label"]))
     det = res.table.copy()
     det["detection_id"] = np.arange(len(det), dtype=np.int64)
     # detections in raw images take their image's time when the file gives none
@@ -106,6 +108,8 @@ def _run_detector(ctx: Context) -> dict:
             field="detections.mosaic_labels/image_labels",
             expected=f"labels among {list(detector.labels)}",
         )
+    ckpt_path = Path(detector.meta["path"])
+    remember_labels(ctx.out / ".state", labels_key(ckpt_path, ctx.config), set(detector.labels))
     found, info = [], {}
     masked_path, rejected_masked = None, pd.DataFrame()
     if dc.mosaic_labels and survey.mosaic_path is not None:
@@ -182,9 +186,26 @@ def _run_detector(ctx: Context) -> dict:
         "rows_out": len(det),
         "rejected": len(rej),
         "checkpoint": detector.meta.get("path"),
+        "checkpoint_sha256": checkpoint_sha256(detector.meta.get("path")),
         "by_label": {str(k): int(v) for k, v in det["label"].value_counts().items()},
         **info,
     }
+
+
+def checkpoint_sha256(path: str | Path | None) -> str | None:
+    """The checkpoint file's sha256 (hex), which names the weights wherever the file lies."""
+    if path is None:
+        return None
+    found = file_fingerprint(Path(path))
+    return found.removeprefix("sha256:") if found.startswith("sha256:") else None
+
+
+def checkpoint_text(name: str | None, st: dict) -> str:
+    """The checkpoint as the report names it: as the settings give it (a bundled name or the
+    file's name) and its sha256, not the path it had on the machine of the run."""
+    sha = st.get("checkpoint_sha256") or checkpoint_sha256(st.get("checkpoint"))
+    shown = Path(str(name)).name if name else Path(str(st.get("checkpoint"))).name
+    return f"{shown} (sha256 {sha})" if sha else shown
 
 
 def methods(ctx: ReportContext) -> list[tuple[str, str]]:
@@ -195,7 +216,7 @@ def methods(ctx: ReportContext) -> list[tuple[str, str]]:
         return [("detections read from", str(dc.path)), ("format", str(dc.format)), kept]
     mosaic = st.get("mosaic", {})
     return [
-        ("detector checkpoint", str(st["checkpoint"])),
+        ("detector checkpoint", checkpoint_text(dc.checkpoint, st)),
         ("score threshold", f"{dc.score_threshold:g}"),
         ("counted in the mosaic", ", ".join(dc.mosaic_labels) or "none"),
         ("counted in the raw images", ", ".join(dc.image_labels) or "none"),

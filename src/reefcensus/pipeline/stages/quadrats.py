@@ -1,6 +1,8 @@
 """Stage ``quadrats``: a grid of quadrats over the valid area of the mosaic (or DEM) and the
-density of individuals of each label in each.  Outputs ``quadrats.gpkg`` and
-``densities.csv``."""
+density of individuals of each label in each.  Outputs ``quadrats.gpkg`` (layer
+``quadrats``, the grid, and layer ``densities``, the same polygons with each label's count
+and density as columns ``<label>_count`` and ``<label>_per_m2``, for a map in QGIS without a
+join) and ``densities.csv`` (one row per quadrat and label)."""
 
 from __future__ import annotations
 
@@ -31,7 +33,6 @@ def run(ctx: Context) -> dict:
     if len(q) == 0:
         return {"skipped": f"no whole {grid_m:g} m quadrat fits inside the valid area"}
     layer = gpd.GeoDataFrame(q, geometry="geometry", crs=survey.crs)
-    write_geopackage_layers(ctx.out / "quadrats.gpkg", {"quadrats": layer}, survey.crs)
     tables = []
     # every label counted, those with no individual too (nothing found is a density of 0)
     counted = ctx.record["stages"].get("aggregate", {}).get("by_label", {})
@@ -42,6 +43,8 @@ def run(ctx: Context) -> dict:
         empty = individuals.iloc[:0]
         tables = [count_in_quadrats(q, empty).iloc[:0].assign(label=pd.Series(dtype=str))]
     dens = pd.concat(tables, ignore_index=True)
+    layers = {"quadrats": layer, "densities": density_layer(layer, dens)}
+    write_geopackage_layers(ctx.out / "quadrats.gpkg", layers, survey.crs)
     ctx.write_csv(dens, ctx.out / "densities.csv")
     return {
         "grid_m": ctx.config.quadrats.grid_m,
@@ -53,6 +56,18 @@ def run(ctx: Context) -> dict:
         if len(dens)
         else {},
     }
+
+
+def density_layer(quadrats, densities: pd.DataFrame):
+    """The quadrat polygons with, per label, ``<label>_count`` and ``<label>_per_m2``
+    (labels in sorted order; a quadrat without a row of a label: 0)."""
+    layer = quadrats[["quadrat_id", "geometry"]].copy()
+    for label, g in densities.groupby("label", sort=True):
+        values = g.set_index("quadrat_id")
+        for column, suffix in (("count", "count"), ("density_per_m2", "per_m2")):
+            v = layer["quadrat_id"].map(values[column])
+            layer[f"{label}_{suffix}"] = v.fillna(0).astype(values[column].dtype)
+    return layer
 
 
 def methods(ctx: ReportContext) -> list[tuple[str, str]]:
@@ -74,7 +89,9 @@ STAGE = Stage(
     config=lambda cfg: cfg.quadrats.model_dump(mode="json"),
     upstream=("aggregate",),
     outputs={
-        "quadrats.gpkg": "the quadrat grid over the valid area (QGIS)",
+        "quadrats.gpkg": "the quadrat grid over the valid area (layer quadrats) and the same "
+        "polygons with each label's count and density per m² (layer densities: "
+        "<label>_count, <label>_per_m2) (QGIS)",
         "densities.csv": "count and density of each label in each quadrat",
     },
     methods=Methods("Analysis", methods),

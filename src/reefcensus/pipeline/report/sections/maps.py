@@ -7,7 +7,7 @@ from __future__ import annotations
 
 from typing import TYPE_CHECKING
 
-from reefcensus.pipeline.report.html import Figure, figure
+from reefcensus.pipeline.report.html import Figure, figure, slug
 from reefcensus.pipeline.report.section import Section
 from reefcensus.pipeline.report.sections import density, habitat, validation
 
@@ -38,9 +38,34 @@ def survey_maps(ctx: ReportContext) -> list[Figure]:
     ]
 
 
+def label_individual_maps(ctx: ReportContext) -> list[Figure]:
+    """Each label's individuals with their ids (individuals.parquet's ``individual_id``) and
+    p_real, over its localised detections."""
+    from reefcensus.report.run_figures import plot_label_individuals
+
+    loc, ind = ctx.read_parquet("localised.parquet"), ctx.read_parquet("individuals.parquet")
+    figs = []
+    for label in sorted(ind["label"].astype(str).unique()):
+        path = plot_label_individuals(
+            loc,
+            ind,
+            label,
+            ctx.out / f"fig_individuals_{slug(label)}.png",
+            mosaic_path=ctx.survey.mosaic_path,
+        )
+        caption = (
+            f"{label}: each individual (ring) with its id in individuals.parquet/.gpkg, "
+            "coloured by p_real, the probability that it is real (white: the method gives "
+            "none), over its localised detections (dots)"
+        )
+        figs.append(Figure(caption, path))
+    return figs
+
+
 #: the maps, in the order shown
 MAPS: list[Callable[[ReportContext], list[Figure]]] = [
     survey_maps,
+    label_individual_maps,
     validation.detection_maps,
     habitat.cover_maps,
     density.density_maps,

@@ -1,5 +1,6 @@
-"""Section ``summary`` (no heading, at the top): when, where, the area surveyed and every
-label's count with its estimate and interval."""
+"""Section ``summary`` (no heading, at the top): when, where, the area surveyed, every
+label's count with its estimate and interval, and the one density to quote
+(:func:`~reefcensus.pipeline.report.sections.density.quoted_densities`)."""
 
 from __future__ import annotations
 
@@ -8,6 +9,7 @@ from typing import TYPE_CHECKING
 from reefcensus.pipeline.report.html import esc
 from reefcensus.pipeline.report.section import Section
 from reefcensus.pipeline.report.sections.abundance import estimates
+from reefcensus.pipeline.report.sections.density import quoted_densities, quoted_text
 
 if TYPE_CHECKING:
     from reefcensus.pipeline.report.context import ReportContext
@@ -31,10 +33,18 @@ def render(ctx: ReportContext) -> str:
         f"(95 % {r['low']:.0f}–{r['high']:.0f})"
         for r in estimates(ctx)
     )
+    quoted = quoted_densities(ctx)
+    density = (
+        "<b>Density</b> (to quote; <a href='#density'>which and why</a>): "
+        + esc("; ".join(f"{k} {quoted_text(q)}, {q['which']}" for k, q in quoted.items()))
+        + "."
+        if quoted
+        else ""
+    )
     return (
         f"<p><b>When</b>: {esc(when)}. <b>Where</b>: {esc(where)}; CRS {esc(f.crs)} "
         f"({esc(f.crs_name)}). <b>Area surveyed</b>: {esc(area)}. "
-        f"<b>Result</b>: {esc(counts)}.</p>"
+        f"<b>Result</b>: {esc(counts)}. {density}</p>"
     )
 
 
