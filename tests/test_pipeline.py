@@ -400,6 +400,9 @@ def test_report_gives_methods_intervals_and_caveats(detector_run):
         assert f"{n_urchin_images} urchin detections in the raw images were set aside" in page
     assert "bundled 'demo' checkpoint, trained on simulated surveys" in page
     assert "recall" in page and "precision" in page
+    # the detector's scores, with the threshold they were kept at
+    assert "fig_scores.png" in (out / "report.html").read_text()
+    assert f"and the score threshold {cfg['detections']['score_threshold']:g}" in page
 
 
 CHROMIUM = "/usr/bin/chromium"

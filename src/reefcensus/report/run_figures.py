@@ -73,6 +73,9 @@ def plot_label_individuals(
             label=f"individuals ({int((~known).sum())}, no p_real)",
         )
     if len(ind) <= MAX_ID_LABELS:
+        import matplotlib.patheffects as pe
+
+        halo = [pe.withStroke(linewidth=1.8, foreground="black")]
         for x, y, i in zip(ind["x"], ind["y"], ind["individual_id"], strict=True):
             ax.annotate(
                 str(i),
@@ -80,7 +83,8 @@ def plot_label_individuals(
                 xytext=(3, 3),
                 textcoords="offset points",
                 fontsize=6,
-                color="yellow",
+                color="white",
+                path_effects=halo,
             )
     if len(hit) or len(ind):
         ax.legend(loc="upper right", fontsize=7, framealpha=0.8)
