@@ -52,6 +52,7 @@ def test_sig_gives_two_significant_digits():
     ]
 
 
+@pytest.mark.long  # a second whole run, in a new process
 def test_the_printed_command_repeats_the_run(run):
     """The "To repeat this run" command, typed as printed in the run folder, makes a new run
     whose every output is byte-identical (run.json aside: it holds times)."""
