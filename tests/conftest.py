@@ -25,6 +25,58 @@ TAXA = {
 }
 
 
+#: where the Metashape chunk of ``metashape_xml`` is georeferenced (shared by the
+#: calibration, bad-input and survey tests)
+LAT, LON, H = -14.688, 145.448, -10.0
+
+
+def metashape_xml(*, with_unaligned=True, k4=0.0):
+    """A georeferenced chunk: chunk axes = local ENU at (LAT, LON) scaled by 2, one camera at
+    chunk (1, 2, 3) looking straight down with the image top to true north."""
+    import numpy as np
+    from pyproj import Transformer
+
+    from reefcensus.frames import rotation_enu_from_ecef
+
+    ecef = Transformer.from_crs("EPSG:4979", "EPSG:4978", always_xy=True)
+    target = np.array(ecef.transform(LON, LAT, H))
+    R_ecef_from_enu = rotation_enu_from_ecef(np.deg2rad(LAT), np.deg2rad(LON))[0].T
+    s, c = 2.0, np.array([1.0, 2.0, 3.0])
+    T = target - s * R_ecef_from_enu @ c
+    M = np.eye(4)
+    M[:3, :3] = np.column_stack([[1, 0, 0], [0, -1, 0], [0, 0, -1]])  # R_ENU<-C
+    M[:3, 3] = c
+    unaligned = '<camera id="1" sensor_id="0" label="IMG_0002"/>' if with_unaligned else ""
+    return f"""<?xml version="1.0" encoding="UTF-8"?>
+<document version="1.5.0">
+  <chunk label="Chunk 1" enabled="true">
+    <sensors next_id="1">
+      <sensor id="0" label="GoPro" type="frame">
+        <resolution width="2000" height="1000"/>
+        <calibration type="frame" class="adjusted">
+          <resolution width="2000" height="1000"/>
+          <f>1000</f><cx>10</cx><cy>-5</cy><b1>2</b1><b2>0.5</b2>
+          <k1>-0.1</k1><k2>0.05</k2><k3>0.01</k3><k4>{k4}</k4><p1>0.001</p1><p2>0.002</p2>
+        </calibration>
+      </sensor>
+    </sensors>
+    <cameras next_id="2">
+      <camera id="0" sensor_id="0" label="IMG_0001">
+        <transform>{" ".join(f"{v:.17g}" for v in M.ravel())}</transform>
+      </camera>
+      {unaligned}
+    </cameras>
+    <transform>
+      <rotation locked="false">{" ".join(f"{v:.17g}" for v in R_ecef_from_enu.ravel())}</rotation>
+      <translation locked="false">{" ".join(f"{v:.17g}" for v in T)}</translation>
+      <scale locked="false">{s}</scale>
+    </transform>
+    <reference>GEOGCS["WGS 84",DATUM["World Geodetic System 1984"]]</reference>
+  </chunk>
+</document>
+"""
+
+
 def one_error_line(result, *named: str) -> str:
     """The one ``error:`` line of a CLI result that exited 2 with no traceback, after checking
     that it names each of ``named``."""

@@ -3,12 +3,12 @@ import numpy as np
 import pytest
 from pyproj import Transformer
 
+from conftest import LAT, LON, H, metashape_xml  # shared with the survey tests
 from reefcensus.crs import grid_bearing_of_north, parse_crs
 from reefcensus.formats.calibration import read_calibration
 from reefcensus.frames import (
     R_BODY_FROM_DOWNWARD_CAMERA,
     euler_from_rotation_world,
-    rotation_enu_from_ecef,
 )
 
 K = np.array([[800.0, 0.0, 320.5], [0.0, 810.0, 240.25], [0.0, 0.0, 1.0]])
@@ -74,51 +74,6 @@ def test_acfr_stereo_calib(write):
     np.testing.assert_array_equal(right.distortion, [*DIST[:4], 0.0])
     np.testing.assert_allclose(r.meta["rig_from_camera"]["RIGHT"][1], [0.1, 0, 0])
     np.testing.assert_allclose(r.meta["rig_from_camera"]["RIGHT"][0], R_right)
-
-
-LAT, LON, H = -14.688, 145.448, -10.0
-
-
-def metashape_xml(*, with_unaligned=True, k4=0.0):
-    """A georeferenced chunk: chunk axes = local ENU at (LAT, LON) scaled by 2, one camera at
-    chunk (1, 2, 3) looking straight down with the image top to true north."""
-    ecef = Transformer.from_crs("EPSG:4979", "EPSG:4978", always_xy=True)
-    target = np.array(ecef.transform(LON, LAT, H))
-    R_ecef_from_enu = rotation_enu_from_ecef(np.deg2rad(LAT), np.deg2rad(LON))[0].T
-    s, c = 2.0, np.array([1.0, 2.0, 3.0])
-    T = target - s * R_ecef_from_enu @ c
-    M = np.eye(4)
-    M[:3, :3] = np.column_stack([[1, 0, 0], [0, -1, 0], [0, 0, -1]])  # R_ENU<-C
-    M[:3, 3] = c
-    unaligned = '<camera id="1" sensor_id="0" label="IMG_0002"/>' if with_unaligned else ""
-    return f"""<?xml version="1.0" encoding="UTF-8"?>
-<document version="1.5.0">
-  <chunk label="Chunk 1" enabled="true">
-    <sensors next_id="1">
-      <sensor id="0" label="GoPro" type="frame">
-        <resolution width="2000" height="1000"/>
-        <calibration type="frame" class="adjusted">
-          <resolution width="2000" height="1000"/>
-          <f>1000</f><cx>10</cx><cy>-5</cy><b1>2</b1><b2>0.5</b2>
-          <k1>-0.1</k1><k2>0.05</k2><k3>0.01</k3><k4>{k4}</k4><p1>0.001</p1><p2>0.002</p2>
-        </calibration>
-      </sensor>
-    </sensors>
-    <cameras next_id="2">
-      <camera id="0" sensor_id="0" label="IMG_0001">
-        <transform>{" ".join(f"{v:.17g}" for v in M.ravel())}</transform>
-      </camera>
-      {unaligned}
-    </cameras>
-    <transform>
-      <rotation locked="false">{" ".join(f"{v:.17g}" for v in R_ecef_from_enu.ravel())}</rotation>
-      <translation locked="false">{" ".join(f"{v:.17g}" for v in T)}</translation>
-      <scale locked="false">{s}</scale>
-    </transform>
-    <reference>GEOGCS["WGS 84",DATUM["World Geodetic System 1984"]]</reference>
-  </chunk>
-</document>
-"""
 
 
 def test_metashape_intrinsics_to_opencv(write):

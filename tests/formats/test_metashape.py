@@ -22,7 +22,7 @@ from reefcensus.formats import read_calibration
 from reefcensus.formats.inspect import inspect_file
 from reefcensus.survey import load_survey
 
-REPRO = Path(__file__).parent / "data" / "reproduced"
+REPRO = Path(__file__).parents[1] / "data" / "reproduced"
 LOCAL = 'LOCAL_CS["Local Coordinates (m)",LOCAL_DATUM["Local Datum",0],UNIT["metre",1]]'
 
 

@@ -166,7 +166,7 @@ CASES = {
         lambda t: cal(
             t,
             "cameras.xml",
-            __import__("test_calibration").metashape_xml(k4=0.1),
+            __import__("conftest").metashape_xml(k4=0.1),
             crs=parse_crs(32755),
         ),
         ["cameras.xml", "k4", "Brown model"],

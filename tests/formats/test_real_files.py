@@ -27,7 +27,7 @@ from reefcensus.formats.colmap import reprojection_note
 from reefcensus.formats.inspect import inspect_file
 from reefcensus.formats.mesh import read_mesh
 
-REAL = Path(__file__).parent / "data" / "real"
+REAL = Path(__file__).parents[1] / "data" / "real"
 
 #: file -> {summary key: expected}; counted from the files (see module docstring)
 FACTS: dict[str, dict] = {

@@ -289,7 +289,7 @@ def test_geopackages_are_version_1_2_and_tracks_cover_multi_detection_individual
 
 
 def test_the_readme_lists_every_file_a_run_writes(run):
-    readme = (Path(__file__).resolve().parents[1] / "README.md").read_text(encoding="utf-8")
+    readme = (Path(__file__).resolve().parents[2] / "README.md").read_text(encoding="utf-8")
     table = readme.split("What a run writes", 1)[1].split("\n\n", 2)[1]  # the table itself
     written = sorted(p.name for p in run.iterdir() if not p.name.startswith("."))
     listed = re.findall(r"`([^`]+)`", table)

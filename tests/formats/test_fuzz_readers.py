@@ -39,7 +39,7 @@ from reefcensus.formats.mesh import read_mesh
 from reefcensus.formats.tables import ReadResult
 from reefcensus.formats.validate import PIXEL_TOLERANCE_PX
 
-DATA = Path(__file__).parent / "data"
+DATA = Path(__file__).parents[1] / "data"
 REAL, REPRO = DATA / "real", DATA / "reproduced"
 COLMAP_BIN = REAL / "colmap_nerfstudio_fork"  # a binary model: each file damaged in turn
 

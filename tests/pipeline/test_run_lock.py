@@ -1,6 +1,6 @@
 """One ``reefcensus run`` per output folder at a time: a second run into a folder that a live
 run is writing is refused with the first one's process id; a run killed with ``kill -9``
-leaves no lock that blocks the next (``tests/test_pipeline.py`` resumes a killed run)."""
+leaves no lock that blocks the next (``tests/pipeline/test_pipeline.py`` resumes a killed run)."""
 
 from __future__ import annotations
 

@@ -28,8 +28,8 @@ from reefcensus.survey.navigation import navigation_to_world
 from reefcensus.survey.survey import IMAGE_COLUMNS, Survey
 from reefcensus.types import Camera
 
-REAL = Path(__file__).parent / "data" / "real"
-REPRO = Path(__file__).parent / "data" / "reproduced"
+REAL = Path(__file__).parents[1] / "data" / "real"
+REPRO = Path(__file__).parents[1] / "data" / "reproduced"
 UTM55S = parse_crs("EPSG:32755")
 
 
@@ -499,7 +499,7 @@ def test_altitude_zero_is_flagged_not_a_range():
 def test_readme_validation_table_matches_the_validator():
     from reefcensus.formats.validate import FIELD_RULES, PIXEL_TOLERANCE_PX
 
-    readme = (Path(__file__).parents[1] / "README.md").read_text()
+    readme = (Path(__file__).parents[2] / "README.md").read_text()
     section = readme.split("## Validation")[1].split("\n## ")[0]
     for name, rule in FIELD_RULES.items():
         row = next(line for line in section.splitlines() if f"`{name}`" in line)

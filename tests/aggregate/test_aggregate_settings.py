@@ -214,6 +214,6 @@ def test_the_readme_names_every_setting():
 
     from reefcensus.cli.aggregate import _flag
 
-    readme = (Path(__file__).parents[1] / "README.md").read_text(encoding="utf-8")
+    readme = (Path(__file__).parents[2] / "README.md").read_text(encoding="utf-8")
     for field in {f for m in SETTINGS.values() for f in m.model_fields}:
         assert f"`{_flag(field)}" in readme or f"{_flag(field)}`" in readme, field

@@ -131,7 +131,7 @@ def test_local_frame_from_origin(tmp_path):
 
 
 def test_metashape_survey(tmp_path):
-    from test_calibration import metashape_xml
+    from conftest import metashape_xml
 
     (tmp_path / "cameras.xml").write_text(metashape_xml())
     p = tmp_path / "survey.toml"
