@@ -24,19 +24,24 @@ $(STAMP): pyproject.toml
 	$(PY) -m reefcensus.aggregate.warmup
 	touch $(STAMP)
 
-# `make test` leaves out the checks marked `long` (the README's long console blocks, about a
-# minute together); `make test-long` runs only those; `make test-all` runs everything.  CI runs
-# `make test` and then `make test-long`.
+# `make test` leaves out the checks marked `long` (the whole demo, detector training and
+# fine-tuning, the calibration on 60 surveys, the dask-equals-serial and kill-and-resume runs,
+# and the README's long console blocks); `make test-long` runs only those; `make test-all`
+# runs everything.  CI runs `make test` and then `make test-long`.  Each runs on two processes
+# (pytest-xdist, `-n 2`), a test file to a process (`--dist loadfile`: a file's shared fixtures
+# are built once).
+PYTEST := $(PY) -m pytest -q -n 2 --dist loadfile
+
 test: setup
 	@sh tools/install-postgis.sh || echo "PostGIS could not be installed: the PostGIS catalogue tests will be skipped"
-	$(PY) -m pytest -q -m "not long"
+	$(PYTEST) -m "not long"
 
 test-long: setup
-	$(PY) -m pytest -q -m long
+	$(PYTEST) -m long
 
 test-all: setup
 	@sh tools/install-postgis.sh || echo "PostGIS could not be installed: the PostGIS catalogue tests will be skipped"
-	$(PY) -m pytest -q
+	$(PYTEST)
 
 demo: setup
 	$(VENV)/bin/reefcensus demo demo-output

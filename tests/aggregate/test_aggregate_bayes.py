@@ -334,6 +334,7 @@ def test_calibration_goals_on_lobster_surveys():
     assert bayes["ari"] > dbscan["ari"]
 
 
+@pytest.mark.long  # calibration on 60 surveys: make test-long
 def test_calibration_goals_at_low_p_detect_with_many_false_alarms_given_the_surveys_evidence():
     """The hard case (lobster, true P_D 0.6, 0.05 false alarms per image) on 60 fixed seeds
     (fewer cannot tell the methods apart: the RMSE of 20 surveys varies by some 20 %): bayes

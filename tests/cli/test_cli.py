@@ -1,6 +1,7 @@
 import json
 from pathlib import Path
 
+import pytest
 from typer.testing import CliRunner
 
 from reefcensus import __version__
@@ -82,6 +83,7 @@ def test_bad_file_exits_2_with_message(write):
     assert r.stdout == ""
 
 
+@pytest.mark.long  # the whole demo, minutes (the README's demo block too): make test-long
 def test_demo_command(tmp_path):
     r = run("demo", tmp_path / "d", "--json")
     assert r.exit_code == 0, r.output
@@ -234,6 +236,7 @@ def test_aggregate_a_localised_table(tmp_path):
     assert bad.exit_code == 2 and "unknown aggregation method" in bad.stderr
 
 
+@pytest.mark.long  # two experiments over simulated surveys: make test-long
 def test_experiments_write_tables_and_plots(tmp_path):
     import pandas as pd
 

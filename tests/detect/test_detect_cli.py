@@ -175,6 +175,7 @@ def test_temporal_filter_command(tmp_path):
     assert "confirmed in fewer" in pd.read_csv(tmp_path / "kept_rejected.csv")["reason"].iloc[0]
 
 
+@pytest.mark.long  # detection on a dask cluster: make test-long
 def test_dask_detection_equals_serial(world):
     pytest.importorskip("dask.distributed")
     from reefcensus.detect.predict import predict_images, predict_images_dask

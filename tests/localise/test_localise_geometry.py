@@ -369,6 +369,7 @@ def test_consistency_check_picks_the_true_convention(tmp_path):
     np.testing.assert_allclose(spread[["x", "y", "z"]], targets[spread.target], atol=1e-9)
 
 
+@pytest.mark.long  # ray casting on a dask cluster: make test-long
 def test_dask_run_is_identical_to_serial(tmp_path, real_data):
     """Ray casting on two local dask workers gives exactly the serial table."""
     from reefcensus.localise.parallel import chunks_by_image, localise_images_dask

@@ -59,12 +59,14 @@ def test_an_empty_points_csv_and_no_labels_still_write_the_report(world, tmp_pat
     assert list(pd.read_csv(tmp_path / "run" / "densities.csv").columns)[-1] == "label"
 
 
+@pytest.mark.long  # a whole run with every method: make test-long
 def test_a_label_with_no_detection_is_counted_as_zero_beside_the_others(world, tmp_path):
     record = _run(world, tmp_path, _coco(world, tmp_path, "urchin"), **METHODS)
     assert record["summary"]["lobster"]["abundance"] == 0
     assert record["summary"]["urchin"]["abundance"] > 0
 
 
+@pytest.mark.long  # a whole run with the default settings: make test-long
 def test_the_tiny_survey_with_default_settings_ends_with_a_report(world, tmp_path):
     src = Path(world["outputs"]["survey"]).parent / "truth" / "boxes_coco.json"
     cfg = PipelineConfig.model_validate({"detections": {"path": str(src)}})

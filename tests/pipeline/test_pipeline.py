@@ -76,6 +76,7 @@ def test_abundance_of_the_simulated_lobsters_is_within_its_interval(serial_run, 
     assert abs(post.loc[post.label == "lobster", "probability"].sum() - 1) < 1e-9
 
 
+@pytest.mark.long  # kills and reruns the pipeline: make test-long
 def test_resume_after_kill_gives_identical_outputs(serial_run, world, tmp_path):
     ref, _ = serial_run
     cfg = tmp_path / "pipeline.toml"
@@ -132,6 +133,7 @@ label = "urchin"
     assert [n for n in names if (ref / n).read_bytes() != (out / n).read_bytes()] == []
 
 
+@pytest.mark.long  # the pipeline on a dask cluster: make test-long
 def test_dask_run_equals_serial(serial_run, world, tmp_path):
     ref, _ = serial_run
     run_pipeline(
@@ -246,6 +248,7 @@ def test_detections_path_and_checkpoint_are_exclusive(world, tmp_path):
         run_pipeline(world["outputs"]["survey"], tmp_path / "b", cfg, show_progress=False)
 
 
+@pytest.mark.long  # the detector pipeline on a dask cluster: make test-long
 def test_detector_on_dask_equals_serial(detector_run, world, tmp_path):
     pytest.importorskip("dask.distributed")
     out, _ = detector_run
