@@ -11,7 +11,7 @@ import pytest
 
 from reefcensus.formats import read_calibration
 
-RODIN = Path(__file__).parent / "data" / "real" / "kintsugi3d_rodin_cameras.xml"
+RODIN = Path(__file__).parents[1] / "data" / "real" / "kintsugi3d_rodin_cameras.xml"
 
 # the component's <transform> (its <rotation> and <translation>; no <scale>: 1), lines 72-75
 R_COMP = np.array(

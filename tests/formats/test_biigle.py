@@ -17,7 +17,7 @@ from reefcensus.cli import app
 from reefcensus.errors import InputError
 from reefcensus.formats import read_annotations
 
-REPORT = Path(__file__).parent / "data" / "real" / "biigler_ex_annotation_report.csv"
+REPORT = Path(__file__).parents[1] / "data" / "real" / "biigler_ex_annotation_report.csv"
 
 
 def _rows() -> list[dict[str, str]]:
