@@ -149,7 +149,10 @@ def _csv_pieces(
 ):
     order = TimeOrder(path)
     header = None
-    for raw in iter_csv_text(path):
+    numbers = frozenset(mapping.get(f, f) for f in CSV_FIELDS if f not in ("timestamp", "image"))
+    if time_format == "unix":
+        numbers |= {mapping.get("timestamp", "timestamp")}
+    for raw in iter_csv_text(path, floats=numbers):
         if header is None:
             header = _csv_header(path, raw, mapping)
             if time_format == "auto":

@@ -65,10 +65,28 @@ def iter_oplab_navigation(path: str | PathLike[str]) -> NavigationReader:
     return NavigationReader(path, _oplab_pieces(path, rejects, meta), rejects, meta)
 
 
+#: The columns read as numbers (both layouts), parsed as numbers by pyarrow where it can.
+_OPLAB_NUMBERS = frozenset(
+    {
+        "timestamp",
+        "timestamp [s]",
+        "northing [m]",
+        "easting [m]",
+        "depth [m]",
+        "roll [deg]",
+        "pitch [deg]",
+        "heading [deg]",
+        "altitude [m]",
+        "latitude [deg]",
+        "longitude [deg]",
+    }
+)
+
+
 def _oplab_pieces(path: str | PathLike[str], rejects: Rejects, meta: dict[str, object]):
     order = TimeOrder(path)
     vehicle: bool | None = None
-    for raw in iter_csv_text(path):
+    for raw in iter_csv_text(path, floats=_OPLAB_NUMBERS):
         if vehicle is None:
             vehicle = "relative_path" not in raw.columns and "timestamp" in raw.columns
             if vehicle:

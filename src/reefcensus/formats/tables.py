@@ -212,19 +212,53 @@ def numeric_columns(
     out = {}
     keep = np.ones(len(raw), dtype=bool) if keep is None else keep.copy()
     for name, col in columns.items():
-        text = raw[col].astype("string").str.strip()
-        empty = (text.isna() | (text == "")).to_numpy(dtype=bool)
-        values = _to_float(text, empty)
+        if isinstance(raw[col].dtype, pd.ArrowDtype):  # numbers already (_arrow_chunk)
+            parsed = raw[col].array._pa_array
+            empty = np.asarray(parsed.is_null().to_numpy(zero_copy_only=False), dtype=bool)
+            values = np.asarray(parsed.to_numpy(zero_copy_only=False), dtype=float)
+        else:
+            cells = _stripped_cells(raw[col])
+            values, empty = _cells_to_float(cells)
         bad = ~np.isfinite(values)
         if name in optional:
             bad &= ~empty
         for i in np.flatnonzero(bad & keep):
-            cell = "" if empty[i] else str(text.iloc[i])
+            cell = "" if empty[i] else str(cells[int(i)].as_py())
             reason = "missing value" if empty[i] else f"not a finite number: {cell!r}"
             rejects.add(int(lines[i]), col, reason)
         keep &= ~bad
         out[name] = values
-    return pd.DataFrame(out, index=raw.index), keep
+    return pd.DataFrame(out, index=raw.index, copy=False), keep
+
+
+def _stripped_cells(column: pd.Series):
+    """A column of text cells as a stripped pyarrow string array (nulls kept).  A pyarrow
+    backed column is :func:`_arrow_chunk`'s, stripped already: taken as it is, no copy."""
+    import pyarrow as pa
+    import pyarrow.compute as pc
+
+    if isinstance(column.array, pd.arrays.ArrowStringArray):
+        return column.array._pa_array
+    return pc.utf8_trim_whitespace(pa.array(column.astype("string").array, type=pa.string()))
+
+
+def _cells_to_float(cells) -> tuple[np.ndarray, np.ndarray]:
+    """Stripped text cells (pyarrow) to floats, NaN where a cell is empty or not a number,
+    and whether each cell was empty: pyarrow's cast when every cell is a number (same values
+    as pandas' parser, a tenth of the time), else :func:`pandas.to_numeric`."""
+    import pyarrow as pa
+    import pyarrow.compute as pc
+
+    empty_cells = pc.fill_null(pc.equal(cells, ""), True)
+    empty = np.asarray(empty_cells.to_numpy(zero_copy_only=False), dtype=bool)
+    try:
+        filled = pc.if_else(empty_cells, "nan", cells) if empty.any() else cells
+        values = pc.cast(filled, pa.float64()).to_numpy(zero_copy_only=False)
+        return np.asarray(values, float), empty
+    except (pa.ArrowInvalid, pa.ArrowTypeError, TypeError):
+        text = pd.Series(cells.to_pylist(), dtype=object)
+        values = pd.to_numeric(text, errors="coerce").to_numpy(dtype=float, na_value=np.nan)
+        return values, empty
 
 
 def _byte_chunks(path: str | PathLike[str], chunk_bytes: int) -> Iterator[tuple[int, bytes]]:
@@ -304,29 +338,42 @@ _OTHER_LINE_BREAKS = (
 )
 
 
+def _other_line_break(data: bytes) -> bool:
+    """Whether ``data`` holds one of :data:`_OTHER_LINE_BREAKS` (the multi-byte ones are
+    looked for only in text that is not ASCII: one memchr per byte otherwise)."""
+    single = [b for b in _OTHER_LINE_BREAKS if len(b) == 1]
+    if any(b in data for b in single):
+        return True
+    return not data.isascii() and any(b in data for b in _OTHER_LINE_BREAKS if len(b) > 1)
+
+
 def _simple_chunk(data: bytes, commas: int | None, comment_prefix: str | None) -> bool:
-    """True if every line of ``data`` has ``commas`` commas (the first line's count when
-    None, and at least one), and no line holds a quote, a comment or another line break."""
-    if not data or b'"' in data or any(b in data for b in _OTHER_LINE_BREAKS):
+    """True if ``data`` may go to :func:`_arrow_chunk`: no quote, comment or other line
+    break, and a first line with at least one comma (``commas``: the header's count when
+    known).  Rows of another width are found by pyarrow's parser, which then refuses the
+    chunk (:func:`_arrow_chunk` returns None)."""
+    if not data or b'"' in data or _other_line_break(data):
         return False
     if b"\r" in data and data.count(b"\r") != data.count(b"\r\n"):
         return False
+    if data[:1] in (b"\n", b"\r") or b"\n\n" in data or b"\n\r\n" in data:
+        return False  # a blank line (pyarrow would make it a row of empty cells)
     if comment_prefix and re.search(rb"(?m)^\s*" + re.escape(comment_prefix.encode()), data):
         return False
-    raw = np.frombuffer(data, dtype=np.uint8)
-    ends = np.flatnonzero(raw == 10)
-    if not data.endswith(b"\n"):
-        ends = np.append(ends, len(raw))
-    # commas before each line end, differenced: the commas on each line
-    per_line = np.diff(np.searchsorted(np.flatnonzero(raw == 44), ends), prepend=0)
     if commas is None:
-        commas = int(per_line[0]) if len(per_line) else 0
-    return commas >= 1 and bool(np.all(per_line == commas))
+        commas = data[: data.find(b"\n") if b"\n" in data else len(data)].count(b",")
+    return commas >= 1
 
 
-def _arrow_chunk(data: bytes, header: list[str], skip_header: bool) -> pd.DataFrame:
+def _arrow_chunk(
+    data: bytes, header: list[str], skip_header: bool, floats: frozenset[str] = frozenset()
+) -> pd.DataFrame | None:
     """A simple chunk (:func:`_simple_chunk`) parsed by pyarrow's CSV reader: every cell as
-    stripped text."""
+    stripped text, but the columns named in ``floats`` parsed as numbers when every cell
+    of theirs in the chunk is a finite number or empty (pandas ``double[pyarrow]``, empty
+    cells null; else the chunk is read as text, so a rejected cell is quoted as written).
+    None if a row's width is not the header's (the caller reads the chunk with the csv
+    module, which says which rows)."""
     import io
 
     import pyarrow as pa
@@ -337,17 +384,44 @@ def _arrow_chunk(data: bytes, header: list[str], skip_header: bool) -> pd.DataFr
         data = data[data.find(b"\n") + 1 :] if b"\n" in data else b""
     if not data:
         return pd.DataFrame({h: pd.Series([], dtype="string") for h in header})
-    table = pacsv.read_csv(
-        io.BytesIO(data),
-        read_options=pacsv.ReadOptions(column_names=header, use_threads=False),
-        parse_options=pacsv.ParseOptions(quote_char=False, double_quote=False),
-        convert_options=pacsv.ConvertOptions(
-            column_types={h: pa.string() for h in header}, strings_can_be_null=False
-        ),
-    )
+
+    def parse(numbers: frozenset[str]):
+        return pacsv.read_csv(
+            io.BytesIO(data),
+            read_options=pacsv.ReadOptions(column_names=header, use_threads=False),
+            parse_options=pacsv.ParseOptions(
+                quote_char=False, double_quote=False, ignore_empty_lines=False
+            ),
+            convert_options=pacsv.ConvertOptions(
+                column_types={h: pa.float64() if h in numbers else pa.string() for h in header},
+                strings_can_be_null=False,
+                null_values=[""],
+            ),
+        )
+
+    numbers = floats & set(header)
+    table = None
+    if numbers:
+        try:
+            table = parse(numbers)
+        except pa.ArrowInvalid:  # a cell that is not a number (or a row of another width)
+            table = None
+        if table is not None and not all(
+            pc.all(pc.is_finite(table.column(h)), skip_nulls=True).as_py() is not False
+            for h in numbers
+        ):
+            table = None  # "nan", "inf": rejected quoting the cell's text
+    if table is None:
+        numbers = frozenset()
+        try:
+            table = parse(numbers)
+        except pa.ArrowInvalid:  # a row of another width
+            return None
     return pd.DataFrame(
         {
-            h: pd.Series(
+            h: pd.Series(pd.arrays.ArrowExtensionArray(table.column(h)))
+            if h in numbers
+            else pd.Series(
                 pd.arrays.ArrowStringArray(pc.utf8_trim_whitespace(table.column(h))),
                 dtype="string",
             )
@@ -398,6 +472,7 @@ def iter_csv_text(
     *,
     comment_prefix: str | None = None,
     chunk_bytes: int | None = None,
+    floats: frozenset[str] = frozenset(),
 ) -> Iterator[pd.DataFrame]:
     """A CSV as pieces of text cells (about ``chunk_bytes`` of the file each), every piece
     with a ``_line`` column holding each row's file line and the attributes
@@ -407,6 +482,8 @@ def iter_csv_text(
     A piece without quotes, blank or comment lines, in which every row is as wide as the
     header, is parsed by pyarrow's CSV reader; any other by the csv module.  Either way the
     cells are stripped text (pandas ``string``), and the header comes from the first piece.
+    ``floats`` names the columns the caller will read as numbers (:func:`numeric_columns`):
+    the pyarrow path parses them as numbers directly where it can (:func:`_arrow_chunk`).
     """
     header: list[str] | None = None
     line, newlines = 1, 0
@@ -424,9 +501,13 @@ def iter_csv_text(
         elif header is not None:
             fast = _simple_chunk(data, len(header) - 1, comment_prefix)
         lines: list[str] | None = None
+        df = None
         if fast:
             assert header is not None
-            df = _arrow_chunk(data, header, skip_header=first)
+            df = _arrow_chunk(data, header, skip_header=first, floats=floats)
+            if df is None and first:
+                header = None  # the csv module reads the header again
+        if df is not None:
             start = line + 1 if first else line
             df["_line"] = np.arange(start, start + len(df), dtype=int)
             width_errors: dict[int, int] = {}
@@ -452,21 +533,6 @@ def iter_csv_text(
         raise InputError(path, "file is empty", expected="a header line and data rows")
 
 
-def _to_float(text: pd.Series, empty: np.ndarray) -> np.ndarray:
-    """Text cells to floats, NaN where a cell is empty or not a number: pyarrow's cast when
-    every cell is a number (same values as pandas' parser, a tenth of the time), else
-    :func:`pandas.to_numeric`."""
-    import pyarrow as pa
-    import pyarrow.compute as pc
-
-    try:
-        cells = pa.array(text.array, type=pa.string())
-        cells = pc.if_else(pa.array(empty), "nan", pc.fill_null(cells, "nan"))
-        return np.asarray(pc.cast(cells, pa.float64()).to_numpy(zero_copy_only=False), float)
-    except (pa.ArrowInvalid, pa.ArrowTypeError, TypeError):
-        return pd.to_numeric(text, errors="coerce").to_numpy(dtype=float, na_value=np.nan)
-
-
 def read_csv_text(path: str | PathLike[str], *, comment_prefix: str | None = None) -> pd.DataFrame:
     """Read a CSV as text cells, with a ``_line`` column holding each row's file line (the
     pieces of :func:`iter_csv_text`, joined)."""
@@ -484,7 +550,10 @@ def reject_wrong_width(df: pd.DataFrame, rejects: Rejects) -> np.ndarray:
     errors: dict[int, int] = df.attrs.get("width_errors", {})
     lines = df["_line"].to_numpy()
     keep = np.ones(len(df), dtype=bool)
-    for i, line in enumerate(lines):
+    if not errors:
+        return keep
+    for i in np.flatnonzero(np.isin(lines, np.fromiter(errors, dtype=np.int64))):
+        line = lines[i]
         if int(line) in errors:
             rejects.add(
                 int(line),
