@@ -40,26 +40,25 @@ def undistort_normalised(
     k1, k2, p1, p2, k3 = np.asarray(distortion, dtype=float)
     if not np.any([k1, k2, p1, p2, k3]):
         return target.copy()
-    xy = target.copy()
+    tx, ty = target[:, 0], target[:, 1]
+    x, y = tx.copy(), ty.copy()
     for _ in range(max_iter):
-        x, y = xy[:, 0], xy[:, 1]
-        r2 = x * x + y * y
+        # distortion, residual and Jacobian in one pass over (x, y): no (n, 2) temporaries
+        xx, yy, xy2 = x * x, y * y, 2 * x * y
+        r2 = xx + yy
         radial = 1 + r2 * (k1 + r2 * (k2 + r2 * k3))
-        dradial = k1 + r2 * (2 * k2 + 3 * k3 * r2)  # d radial / d r2
-        residual = distort_normalised(xy, distortion) - target
-        if np.max(np.abs(residual)) < tol:
+        rx = x * radial + p1 * xy2 + p2 * (r2 + 2 * xx) - tx
+        ry = y * radial + p1 * (r2 + 2 * yy) + p2 * xy2 - ty
+        if max(np.max(np.abs(rx)), np.max(np.abs(ry))) < tol:
             break
-        j11 = radial + 2 * x * x * dradial + 2 * p1 * y + 6 * p2 * x
-        j12 = 2 * x * y * dradial + 2 * p1 * x + 2 * p2 * y
-        j22 = radial + 2 * y * y * dradial + 6 * p1 * y + 2 * p2 * x
+        dradial = k1 + r2 * (2 * k2 + 3 * k3 * r2)  # d radial / d r2
+        j11 = radial + 2 * xx * dradial + 2 * p1 * y + 6 * p2 * x
+        j12 = xy2 * dradial + 2 * p1 * x + 2 * p2 * y
+        j22 = radial + 2 * yy * dradial + 6 * p1 * y + 2 * p2 * x
         det = j11 * j22 - j12 * j12  # the Jacobian is symmetric
-        xy = xy - np.column_stack(
-            [
-                (j22 * residual[:, 0] - j12 * residual[:, 1]) / det,
-                (j11 * residual[:, 1] - j12 * residual[:, 0]) / det,
-            ]
-        )
-    return xy
+        x = x - (j22 * rx - j12 * ry) / det
+        y = y - (j11 * ry - j12 * rx) / det
+    return np.column_stack([x, y])
 
 
 def pixels_to_normalised(camera: Camera, uv: ArrayLike) -> NDArray[np.float64]:

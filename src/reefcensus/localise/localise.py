@@ -40,6 +40,15 @@ STATUSES = ("hit", "miss", "no_pose", "outside")
 RAY_BATCH = 2**16
 
 
+def status_column(codes: np.ndarray) -> pd.api.extensions.ExtensionArray:
+    """Status codes (indices into :data:`STATUSES`) as the table's text column, built in
+    pyarrow (10^6 Python strings would take a second to convert)."""
+    import pyarrow as pa
+
+    names = pa.DictionaryArray.from_arrays(pa.array(codes, type=pa.int8()), pa.array(STATUSES))
+    return pd.array(names.cast(pa.string()), dtype=pd.StringDtype("pyarrow", na_value=np.nan))
+
+
 def localised_frame(detections: pd.DataFrame, n: int) -> pd.DataFrame:
     out = pd.DataFrame(
         {
@@ -49,7 +58,7 @@ def localised_frame(detections: pd.DataFrame, n: int) -> pd.DataFrame:
             "z": np.full(n, np.nan),
             "triangle_id": np.full(n, -1, dtype=np.int64),
             "range_m": np.full(n, np.nan),
-            "status": np.full(n, "no_pose", dtype=object),
+            "status": status_column(np.full(n, STATUSES.index("no_pose"), dtype=np.int8)),
         }
     )
     for c in CARRIED:
@@ -131,6 +140,30 @@ def localise_mosaic(
     return out
 
 
+def _as_arrow(column: pd.Series):
+    import pyarrow as pa
+
+    if isinstance(column.array, pd.arrays.ArrowStringArray):
+        return column.array._pa_array.combine_chunks()
+    return pa.array(column.to_numpy(), from_pandas=True)
+
+
+def image_positions(image_ids: pd.Series, wanted: pd.Series) -> np.ndarray:
+    """Row of each ``wanted`` id in ``image_ids``, -1 where absent: pyarrow's hash lookup on
+    the text itself (pandas would make 10^5 Python strings of it first)."""
+    import pyarrow as pa
+    import pyarrow.compute as pc
+
+    index = pd.Index(image_ids)
+    if not index.is_unique:
+        return index.get_indexer(wanted)  # pandas' error: the ids must be unique
+    try:
+        found = pc.index_in(_as_arrow(wanted), value_set=_as_arrow(image_ids))
+    except (pa.ArrowInvalid, pa.ArrowTypeError, pa.ArrowNotImplementedError):
+        return index.get_indexer(wanted)  # ids of mixed types
+    return np.asarray(pc.fill_null(found, -1).to_numpy(zero_copy_only=False), dtype=np.int64)
+
+
 def image_rays(
     detections: pd.DataFrame, images: pd.DataFrame, cameras, *, convention: str = "zyx-body"
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -141,20 +174,24 @@ def image_rays(
     n = len(detections)
     origins = np.full((n, 3), np.nan)
     dirs = np.full((n, 3), np.nan)
-    index = pd.Index(images["image_id"])
-    pos = index.get_indexer(detections["image_id"])
+    pos = image_positions(images["image_id"], detections["image_id"])
     has_pose = pos >= 0
     if has_pose.any():
-        rows = images.iloc[pos[has_pose]].reset_index(drop=True)
+        # one pose per image seen (not one per detection), then indexed per detection
+        used, per_detection = np.unique(pos[has_pose], return_inverse=True)
+        rows = images.iloc[used].reset_index(drop=True)
         R, centres = camera_poses(rows, cameras, convention)
-        uv = detections.loc[has_pose, ["u", "v"]].to_numpy(float)
-        cam_ids = rows["camera_id"].to_numpy()
-        rays_c = np.empty((len(rows), 3))
-        for cam_id in np.unique(cam_ids):
-            sel = cam_ids == cam_id
+        uv = np.column_stack(
+            [detections["u"].to_numpy(float)[has_pose], detections["v"].to_numpy(float)[has_pose]]
+        )
+        codes, cam_ids = pd.factorize(rows["camera_id"])
+        det_codes = codes[per_detection]
+        rays_c = np.empty((len(uv), 3))
+        for k, cam_id in enumerate(cam_ids):
+            sel = det_codes == k
             rays_c[sel] = pixel_to_ray(cameras[cam_id], uv[sel])
-        origins[has_pose] = centres
-        dirs[has_pose] = np.einsum("nij,nj->ni", R, rays_c)
+        origins[has_pose] = centres[per_detection]
+        dirs[has_pose] = np.einsum("nij,nj->ni", R[per_detection], rays_c)
     return origins, dirs, has_pose
 
 
@@ -193,7 +230,8 @@ def localise_images(
     xyz = np.full((n, 3), np.nan)
     range_m = np.full(n, np.nan)
     triangle_id = np.full(n, -1, dtype=np.int64)
-    statuses = []
+    HIT, MISS, NO_POSE = (STATUSES.index(s) for s in ("hit", "miss", "no_pose"))
+    status = np.full(n, NO_POSE, dtype=np.int8)
     # in batches: the per-ray arrays (rotations, rays, hits) of 10^6 detections at once
     # would take more memory than the detections themselves
     for a in range(0, n, RAY_BATCH):
@@ -201,7 +239,7 @@ def localise_images(
         part = detections.iloc[a:b]
         o, d, has_pose = image_rays(part, images, cameras, convention=convention)
         if flat_seafloor:
-            pos = pd.Index(images["image_id"]).get_indexer(part["image_id"])
+            pos = image_positions(images["image_id"], part["image_id"])
             alt = np.where(pos >= 0, images["altitude"].to_numpy(float)[pos], np.nan)
             vehicle_z = np.where(pos >= 0, images["z"].to_numpy(float)[pos], np.nan)
             plane_z = vehicle_z - alt
@@ -212,7 +250,7 @@ def localise_images(
             pts = o + t[:, None] * d
             xyz[a:b][hit] = pts[hit]
             range_m[a:b][hit] = t[hit]
-            statuses.append(np.where(hit, "hit", np.where(ok, "miss", "no_pose")))
+            status[a:b] = np.where(hit, HIT, np.where(ok, MISS, NO_POSE))
             continue
         assert raycaster is not None
         hits = raycaster.first_hit(o[has_pose], d[has_pose])
@@ -221,11 +259,9 @@ def localise_images(
         xyz[idx[h]] = hits.point[h]
         range_m[idx[h]] = hits.t[h]
         triangle_id[idx] = hits.triangle_id
-        status = np.full(b - a, "no_pose", dtype=object)
-        status[idx - a] = np.where(h, "hit", "miss")
-        statuses.append(status)
+        status[idx] = np.where(h, HIT, MISS)
     out["x"], out["y"], out["z"] = xyz[:, 0], xyz[:, 1], xyz[:, 2]
     out["range_m"] = range_m
     out["triangle_id"] = triangle_id
-    out["status"] = np.concatenate(statuses)
+    out["status"] = status_column(status)
     return out
