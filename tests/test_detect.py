@@ -356,7 +356,7 @@ def test_nodata_tiles_are_found_from_a_coarse_mask_without_missing_one_pixel(tmp
     import rasterio
     from rasterio.transform import from_origin
 
-    from reefcensus.detect.data import tiles_with_data
+    from reefcensus.detect.mosaic_grid import tiles_with_data
 
     img = np.zeros((3, 300, 420), np.uint8)
     img[:, 200, 350] = 99  # a single valid pixel in a nodata mosaic

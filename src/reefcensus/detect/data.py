@@ -256,26 +256,6 @@ def read_tile(ds, col: int, row: int, tile: int) -> tuple[np.ndarray, np.ndarray
     return rgb, valid
 
 
-def tiles_with_data(ds, grid: list[tuple[int, int]], tile: int, *, scale: int = 8) -> list[bool]:
-    """Which tiles hold any valid pixel, from one mask read at 1/``scale`` resolution with
-    average resampling (one valid pixel of 64 averages to 255/64 = 4 > 0, so a cell is
-    valid if any pixel under it is): nodata tiles of a huge, sparse mosaic are skipped
-    without reading them."""
-    from rasterio.enums import Resampling
-
-    from reefcensus.formats.geotiff import read_mask
-
-    shape = (max(1, -(-ds.height // scale)), max(1, -(-ds.width // scale)))
-    coarse = read_mask(ds, out_shape=shape, resampling=Resampling.average) > 0
-    fy, fx = ds.height / shape[0], ds.width / shape[1]
-    out = []
-    for c, r in grid:
-        r0, r1 = int(r // fy), int(np.ceil(min(r + tile, ds.height) / fy))
-        c0, c1 = int(c // fx), int(np.ceil(min(c + tile, ds.width) / fx))
-        out.append(bool(coarse[r0 : max(r1, r0 + 1), c0 : max(c1, c0 + 1)].any()))
-    return out
-
-
 def check_mosaic(ds, path) -> None:
     if ds.count < 3:
         raise InputError(path, f"mosaic has {ds.count} band(s)", expected="an RGB GeoTIFF")

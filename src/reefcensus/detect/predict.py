@@ -37,10 +37,10 @@ from reefcensus.detect.data import (
     resize_long_side,
     scale_boxes,
     tile_offsets,
-    tiles_with_data,
     to_tensor,
 )
 from reefcensus.detect.model import DetectorSpec, load_checkpoint
+from reefcensus.detect.mosaic_grid import data_tiles
 from reefcensus.errors import InputError
 from reefcensus.formats.detections import detections_frame
 from reefcensus.progress import progress
@@ -320,6 +320,95 @@ def _centre_valid(valid: np.ndarray, boxes: np.ndarray) -> np.ndarray:
     return valid[row, col]
 
 
+def _detect_in_tiles(
+    det: Detector,
+    ds,
+    tile: int,
+    overlap: int,
+    align: int,
+    batch_size: int,
+    score_threshold: float,
+    show_progress: bool,
+    summary: dict,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """The detector over the tiles of ``ds`` that hold data, each box kept by the tile that
+    owns its centre: ``(boxes (k, 4) mosaic px, scores, labels, masked, tile of each box,
+    tile offsets (m, 2))``.  Memory is the tiles with data (two ints each) and the boxes:
+    the tiles are read in batches by one reader thread, at most one batch ahead."""
+    cols = tile_offsets(ds.width, tile, overlap, align=align)
+    rows = tile_offsets(ds.height, tile, overlap, align=align)
+    summary["step_px"] = cols[1] - cols[0] if len(cols) > 1 else tile
+    own_c, own_r = _owner_bounds(cols, tile, ds.width), _owner_bounds(rows, tile, ds.height)
+    has_data = data_tiles(ds, cols, rows, tile)
+    at = np.argwhere(has_data)  # (row index, col index), row-major
+    offsets = np.column_stack([np.asarray(cols)[at[:, 1]], np.asarray(rows)[at[:, 0]]])
+    summary["tiles_nodata"] = int(has_data.size - len(at))
+    width, height = ds.width, ds.height
+
+    def load(first: int):  # runs in the reader thread, overlapping the forward pass
+        arrays, valids, where, empty = [], [], [], 0
+        for k in range(first, min(first + batch_size, len(offsets))):
+            c, r = (int(v) for v in offsets[k])
+            rgb, valid = read_tile(ds, c, r, tile)
+            if valid.any():
+                # an edge tile goes in at its real size: the model pads it as it pads
+                # the whole mosaic, not with black
+                h, w = min(tile, height - r), min(tile, width - c)
+                arrays.append(np.ascontiguousarray(rgb[:h, :w]))
+                valids.append(valid[:h, :w])
+                where.append(k)
+            else:
+                empty += 1
+        return arrays, valids, where, empty
+
+    boxes, scores, labels, masked, tile_of = [], [], [], [], []
+    starts = range(0, len(offsets), batch_size)
+    with ThreadPoolExecutor(max_workers=1) as reader:
+        pending = reader.submit(load, 0) if len(starts) else None
+        for i in progress(
+            range(len(starts)), description="detecting in mosaic tiles", enabled=show_progress
+        ):
+            assert pending is not None
+            arrays, valids, where, empty = pending.result()
+            pending = reader.submit(load, starts[i + 1]) if i + 1 < len(starts) else None
+            summary["tiles_nodata"] += empty
+            if not arrays:
+                continue
+            summary["tiles"] += len(arrays)
+            res = predict_arrays(
+                det, arrays, batch_size=batch_size, score_threshold=score_threshold
+            )
+            for k, valid, p in zip(where, valids, res, strict=True):
+                c, r = (int(v) for v in offsets[k])
+                on_data = _centre_valid(valid, p["boxes"])
+                b = p["boxes"] + np.array([c, r, c, r], float)
+                u, v = (b[:, 0] + b[:, 2]) / 2, (b[:, 1] + b[:, 3]) / 2
+                (clo, chi), (rlo, rhi) = own_c[c], own_r[r]
+                keep = (u >= clo) & (u < chi) & (v >= rlo) & (v < rhi)
+                boxes.append(b[keep])
+                scores.append(p["scores"][keep])
+                labels.append(p["labels"][keep])
+                masked.append(~on_data[keep])
+                tile_of.append(np.full(int(keep.sum()), k, dtype=np.int64))
+    if not boxes:
+        return (
+            np.zeros((0, 4)),
+            np.zeros(0),
+            np.zeros(0, int),
+            np.zeros(0, bool),
+            np.zeros(0, np.int64),
+            offsets,
+        )
+    return (
+        np.concatenate(boxes),
+        np.concatenate(scores),
+        np.concatenate(labels),
+        np.concatenate(masked),
+        np.concatenate(tile_of),
+        offsets,
+    )
+
+
 def predict_mosaic_rejected(
     detector: Detector | str | PathLike[str],
     mosaic_path: str | PathLike[str],
@@ -351,7 +440,6 @@ def predict_mosaic_rejected(
     if not path.is_file():
         raise InputError(path, "mosaic not found", expected="an RGB GeoTIFF")
     t0 = time.perf_counter()
-    boxes, scores, labels, tiles, masked = [], [], [], [], []
     summary: dict = {
         "tiles": 0,
         "tiles_nodata": 0,
@@ -362,71 +450,20 @@ def predict_mosaic_rejected(
     # GDAL's block cache defaults to 5 % of RAM; a bounded one keeps memory to the batch
     with rasterio.Env(GDAL_CACHEMAX=gdal_cache_mb * 2**20), rasterio.open(path) as ds:
         check_mosaic(ds, path)
-        cols = tile_offsets(ds.width, tile, overlap, align=align)
-        rows = tile_offsets(ds.height, tile, overlap, align=align)
-        summary["step_px"] = cols[1] - cols[0] if len(cols) > 1 else tile
-        own_c, own_r = _owner_bounds(cols, tile, ds.width), _owner_bounds(rows, tile, ds.height)
-        grid = [(c, r) for r in rows for c in cols]
-        has_data = tiles_with_data(ds, grid, tile)
-        summary["tiles_nodata"] = int(len(grid) - sum(has_data))
-        grid = [g for g, ok in zip(grid, has_data, strict=True) if ok]
+        found = _detect_in_tiles(
+            det, ds, tile, overlap, align, batch_size, score_threshold, show_progress, summary
+        )
         transform, crs = ds.transform, ds.crs
-        width, height = ds.width, ds.height
-
-        def load(chunk):  # runs in the reader thread, overlapping the forward pass
-            arrays, valids, where, empty = [], [], [], 0
-            for c, r in chunk:
-                rgb, valid = read_tile(ds, c, r, tile)
-                if valid.any():
-                    # an edge tile goes in at its real size: the model pads it as it pads
-                    # the whole mosaic, not with black
-                    h, w = min(tile, height - r), min(tile, width - c)
-                    arrays.append(np.ascontiguousarray(rgb[:h, :w]))
-                    valids.append(valid[:h, :w])
-                    where.append((c, r))
-                else:
-                    empty += 1
-            return arrays, valids, where, empty
-
-        chunks = list(batches(grid, batch_size))
-        reader = ThreadPoolExecutor(max_workers=1)
-        pending = reader.submit(load, chunks[0]) if chunks else None
-        for k in progress(
-            range(len(chunks)), description="detecting in mosaic tiles", enabled=show_progress
-        ):
-            assert pending is not None
-            arrays, valids, where, empty = pending.result()
-            pending = reader.submit(load, chunks[k + 1]) if k + 1 < len(chunks) else None
-            summary["tiles_nodata"] += empty
-            if not arrays:
-                continue
-            summary["tiles"] += len(arrays)
-            res = predict_arrays(
-                det, arrays, batch_size=batch_size, score_threshold=score_threshold
-            )
-            for (c, r), valid, p in zip(where, valids, res, strict=True):
-                on_data = _centre_valid(valid, p["boxes"])
-                b = p["boxes"] + np.array([c, r, c, r], float)
-                u, v = (b[:, 0] + b[:, 2]) / 2, (b[:, 1] + b[:, 3]) / 2
-                (clo, chi), (rlo, rhi) = own_c[c], own_r[r]
-                keep = (u >= clo) & (u < chi) & (v >= rlo) & (v < rhi)
-                boxes.append(b[keep])
-                scores.append(p["scores"][keep])
-                labels.append(p["labels"][keep])
-                masked.append(~on_data[keep])
-                tiles += [f"c{c}_r{r}"] * int(keep.sum())
-        reader.shutdown()
-    if boxes and sum(len(b) for b in boxes):
-        b_all = np.concatenate(boxes)
-        s_all, l_all = np.concatenate(scores), np.concatenate(labels)
+    boxes, scores, labels, masked, tile_of, offsets = found
+    if len(boxes):
         keep = batched_nms(
-            torch.as_tensor(b_all), torch.as_tensor(s_all), torch.as_tensor(l_all), nms_iou
+            torch.as_tensor(boxes), torch.as_tensor(scores), torch.as_tensor(labels), nms_iou
         ).numpy()
         keep = np.sort(keep)
-        result = {"boxes": b_all[keep], "scores": s_all[keep], "labels": l_all[keep]}
-        tile_ids = [tiles[i] for i in keep]
-        is_masked = np.concatenate(masked)[keep]
-        summary["suppressed_by_nms"] = int(len(b_all) - len(keep))
+        result = {"boxes": boxes[keep], "scores": scores[keep], "labels": labels[keep]}
+        tile_ids = [f"c{c}_r{r}" for c, r in offsets[tile_of[keep]].tolist()]
+        is_masked = masked[keep]
+        summary["suppressed_by_nms"] = int(len(boxes) - len(keep))
     else:
         result = {"boxes": np.zeros((0, 4)), "scores": np.zeros(0), "labels": np.zeros(0, int)}
         tile_ids, is_masked = [], np.zeros(0, dtype=bool)
