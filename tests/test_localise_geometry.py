@@ -452,3 +452,19 @@ def test_pixel_reprojection_error_and_view_counts():
     assert err.error_px[0] > 1.0
     same_target = err.target == err.target[0]
     assert err.error_px[~same_target].max() < 1e-6  # untouched targets reproject exactly
+
+
+def test_compiled_undistortion_is_the_numpy_newton_to_the_last_bit():
+    from reefcensus.localise.camera import (
+        distort_normalised,
+        undistort_normalised,
+        undistort_normalised_numpy,
+    )
+
+    rng = np.random.default_rng(7)
+    xy = np.column_stack([rng.uniform(-0.6, 0.6, 2000), rng.uniform(-0.45, 0.45, 2000)])
+    k = np.array([-0.28, 0.09, 0.0012, -0.0007, 0.01])
+    d = distort_normalised(xy, k)
+    fast, ref = undistort_normalised(d, k), undistort_normalised_numpy(d, k)
+    np.testing.assert_array_equal(fast, ref)
+    np.testing.assert_allclose(fast, xy, atol=1e-13)

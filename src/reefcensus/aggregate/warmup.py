@@ -21,5 +21,18 @@ def warm_up(*, seed: int = 0) -> float:
     return time.perf_counter() - t0
 
 
+def warm_up_undistortion() -> float:
+    """Compile the camera model's undistortion (``localise.camera``), also a numba kernel
+    cached on disk; returns the seconds it took."""
+    import numpy as np
+
+    from reefcensus.localise.camera import undistort_normalised
+
+    t0 = time.perf_counter()
+    undistort_normalised(np.zeros((1, 2)), np.array([-0.2, 0.1, 0.0, 0.0, 0.0]))
+    return time.perf_counter() - t0
+
+
 if __name__ == "__main__":
     print(f"numba kernels of the bayes sampler ready ({warm_up():.1f} s)")
+    print(f"numba kernel of the camera undistortion ready ({warm_up_undistortion():.1f} s)")

@@ -34,8 +34,71 @@ def undistort_normalised(
     """Invert :func:`distort_normalised` by Newton's method with the analytic Jacobian.
 
     Converges quadratically; stops when every residual is below ``tol`` (normalised units,
-    i.e. ~1e-11 px for f ~ 1000 px) or after ``max_iter`` iterations.
+    i.e. ~1e-11 px for f ~ 1000 px) or after ``max_iter`` iterations.  Compiled (numba,
+    cached on disk after the first call): the same iterations as
+    :func:`undistort_normalised_numpy`, point by point, a tenth of its time.
     """
+    target = np.atleast_2d(np.asarray(xy_distorted, dtype=float))
+    k = np.asarray(distortion, dtype=float)
+    if not np.any(k):
+        return target.copy()
+    return _newton_undistort(np.ascontiguousarray(target), k, tol, max_iter)
+
+
+def _newton_kernel():
+    import numba as nb
+
+    @nb.njit(cache=True, nogil=True)
+    def newton(target, k, tol, max_iter):  # pragma: no cover - compiled
+        k1, k2, p1, p2, k3 = k[0], k[1], k[2], k[3], k[4]
+        out = target.copy()
+        # all points iterate together, as in the numpy version: the same number of steps
+        for _ in range(max_iter):
+            worst = 0.0
+            for i in range(target.shape[0]):
+                x, y = out[i, 0], out[i, 1]
+                xx, yy, xy2 = x * x, y * y, 2 * x * y
+                r2 = xx + yy
+                radial = 1 + r2 * (k1 + r2 * (k2 + r2 * k3))
+                rx = x * radial + p1 * xy2 + p2 * (r2 + 2 * xx) - target[i, 0]
+                ry = y * radial + p1 * (r2 + 2 * yy) + p2 * xy2 - target[i, 1]
+                worst = max(worst, abs(rx), abs(ry))
+            if worst < tol:
+                break
+            for i in range(target.shape[0]):
+                x, y = out[i, 0], out[i, 1]
+                xx, yy, xy2 = x * x, y * y, 2 * x * y
+                r2 = xx + yy
+                radial = 1 + r2 * (k1 + r2 * (k2 + r2 * k3))
+                rx = x * radial + p1 * xy2 + p2 * (r2 + 2 * xx) - target[i, 0]
+                ry = y * radial + p1 * (r2 + 2 * yy) + p2 * xy2 - target[i, 1]
+                dradial = k1 + r2 * (2 * k2 + 3 * k3 * r2)
+                j11 = radial + 2 * xx * dradial + 2 * p1 * y + 6 * p2 * x
+                j12 = xy2 * dradial + 2 * p1 * x + 2 * p2 * y
+                j22 = radial + 2 * yy * dradial + 6 * p1 * y + 2 * p2 * x
+                det = j11 * j22 - j12 * j12
+                out[i, 0] = x - (j22 * rx - j12 * ry) / det
+                out[i, 1] = y - (j11 * ry - j12 * rx) / det
+        return out
+
+    return newton
+
+
+def _newton_undistort(target, k, tol, max_iter):
+    global _NEWTON
+    if _NEWTON is None:
+        _NEWTON = _newton_kernel()
+    return _NEWTON(target, k, float(tol), int(max_iter))
+
+
+_NEWTON = None
+
+
+def undistort_normalised_numpy(
+    xy_distorted: ArrayLike, distortion: ArrayLike, *, tol: float = 1e-14, max_iter: int = 50
+) -> NDArray[np.float64]:
+    """:func:`undistort_normalised` in numpy (the reference the compiled one is tested
+    against)."""
     target = np.atleast_2d(np.asarray(xy_distorted, dtype=float))
     k1, k2, p1, p2, k3 = np.asarray(distortion, dtype=float)
     if not np.any([k1, k2, p1, p2, k3]):
