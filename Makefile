@@ -41,8 +41,13 @@ test-all: setup
 demo: setup
 	$(VENV)/bin/reefcensus demo demo-output
 
+# the benchmark suites (pytest-benchmark, benchmarks/bench_*.py; never part of make test):
+# every paired benchmark's ratio to its baseline, measured in the same run, is printed and
+# written with the timings to bench-results/benchmarks.json
 bench: setup
-	$(PY) benchmarks/run.py --out bench-results
+	mkdir -p bench-results
+	$(PY) -m pytest benchmarks -p no:cacheprovider -o python_files='bench_*.py' \
+		--benchmark-json=bench-results/benchmarks.json --benchmark-columns=min,mean,rounds
 
 lint: setup
 	$(VENV)/bin/ruff check src tests benchmarks
