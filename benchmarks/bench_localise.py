@@ -111,7 +111,7 @@ def test_localise_dask_break_even(benchmark, tmp_path):
         )  # fmt: skip
 
     try:
-        dask_run(1_000)  # each worker loads the mesh once (cached after)
+        dask_run(sizes[0])  # every worker loads the mesh once (cached after): not timed
         serial, parallel = [], []
         for n in sizes:
             t0 = time.perf_counter()

@@ -10,8 +10,8 @@ import os
 from importlib.metadata import PackageNotFoundError, version
 
 # OpenMP threads (torch's) sleep while they wait instead of spinning: with two processes on
-# two cores, spinning tripled the detector's CPU time (benchmarks/bench_threads.py).  Set
-# before torch is imported; a policy the user has set wins.
+# two cores, spinning tripled the detector's CPU time (benchmarks/bench_detect.py,
+# test_omp_wait_policy).  Set before torch is imported; a policy the user has set wins.
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 try:

@@ -320,6 +320,21 @@ def _centre_valid(valid: np.ndarray, boxes: np.ndarray) -> np.ndarray:
     return valid[row, col]
 
 
+def release_freed_memory() -> None:
+    """Hand memory freed by the batch back to the system (glibc's ``malloc_trim``): tiles
+    read in one thread and freed in another would otherwise pile up in malloc's arenas, and
+    the resident memory would grow with the number of tiles run.  A no-op elsewhere."""
+    import ctypes
+    import ctypes.util
+    import sys
+
+    if sys.platform.startswith("linux"):
+        try:
+            ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6").malloc_trim(0)
+        except (OSError, AttributeError):
+            pass
+
+
 def _detect_in_tiles(
     det: Detector,
     ds,
@@ -378,6 +393,7 @@ def _detect_in_tiles(
             res = predict_arrays(
                 det, arrays, batch_size=batch_size, score_threshold=score_threshold
             )
+            release_freed_memory()
             for k, valid, p in zip(where, valids, res, strict=True):
                 c, r = (int(v) for v in offsets[k])
                 on_data = _centre_valid(valid, p["boxes"])
