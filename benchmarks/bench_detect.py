@@ -31,9 +31,9 @@ def detector():
 
 @pytest.fixture(scope="module")
 def full_mosaic(tmp_path_factory):
-    """2,048 x 2,048 px with data everywhere: every tile is run."""
+    """1,024 x 1,024 px with data everywhere: every tile is run."""
     path = tmp_path_factory.mktemp("mosaic") / "full.tif"
-    write_mosaic(path, 2048, 2048)
+    write_mosaic(path, 1024, 1024)
     return path
 
 

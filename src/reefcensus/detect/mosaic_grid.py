@@ -93,7 +93,8 @@ def data_tiles(ds, cols: list[int], rows: list[int], tile: int, *, scale: int = 
             out_shape=(max(1, -(-(b - a) // scale)), width_cells),
             resampling=Resampling.average,
         )
-        out[i] = _any_in_ranges((band > 0).any(axis=0), lo, np.minimum(hi, width_cells))
+        columns = np.asarray((band > 0).any(axis=0))
+        out[i] = _any_in_ranges(columns, lo, np.minimum(hi, width_cells))
     return out
 
 
