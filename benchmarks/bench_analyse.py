@@ -35,6 +35,8 @@ def test_complexity_rasters(benchmark):
         quadrats=n_quadrats,
         baseline="mesh_window_metrics (exact clipping) per quadrat, 20 timed",
         baseline_s_per_quadrat=per_quadrat,
-        per_quadrat_speedup=per_quadrat * n_quadrats / benchmark.stats.stats.min,
+        per_quadrat_speedup=(  # None under --benchmark-disable (no timings kept)
+            per_quadrat * n_quadrats / benchmark.stats.stats.min if benchmark.stats else None
+        ),
         load_average_1min=round(os.getloadavg()[0], 2),
     )
