@@ -43,7 +43,9 @@ def main(src: Path, dst: Path) -> None:
             h, w = img.shape[:2]
             f = LONG_SIDE / max(h, w)
             img = cv2.resize(img, (round(w * f), round(h * f)), interpolation=cv2.INTER_AREA)
-            cv2.imwrite(str(dst / split / "images" / image.name), img, [cv2.IMWRITE_JPEG_QUALITY, 85])
+            cv2.imwrite(
+                str(dst / split / "images" / image.name), img, [cv2.IMWRITE_JPEG_QUALITY, 85]
+            )
             out = [" ".join([str(NEW.index(OLD[int(r[0])])), *r[1:5]]) for r in rows]
             (dst / split / "labels" / lab.name).write_text("\n".join(out) + "\n")
     (dst / "data.yaml").write_text(
