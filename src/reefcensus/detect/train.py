@@ -179,32 +179,16 @@ def replace_classification_head(model, spec: DetectorSpec, labels: Sequence[str]
     return model, new_spec
 
 
-def train_detector(
-    samples: list[Sample],
+def prepare_model(
     *,
     spec: DetectorSpec | None = None,
     checkpoint: str | PathLike[str] | None = None,
     labels: Sequence[str] | None = None,
-    image_size: int | None = None,
     weights: str | PathLike[str] | None = None,
     imagenet: bool = False,
-    val_samples: list[Sample] | None = None,
-    config: TrainConfig | None = None,
-    show_progress: bool = True,
-) -> TrainResult:
-    """Train a detector on ``samples``.
-
-    Start from a ``checkpoint`` (fine-tuning; with ``labels`` other than the checkpoint's,
-    its classification head is replaced, :func:`replace_classification_head`, and the
-    samples' label indices refer to ``labels``), or build ``spec`` with random weights, with a
-    local ``weights`` file, or (``imagenet``) with the ImageNet backbone weights an
-    installed package ships.  Without ``val_samples`` a seeded ``val_fraction`` of the
-    samples validates; the weights of the best validation epoch are kept.
-    """
-    torch, _ = require_torch("Training a detector")
-    cfg = config or TrainConfig()
-    seed_everything(cfg.seed)
-    device = choose_device(cfg.device)
+):
+    """``(model, spec, init, head_replaced)``: the detector :func:`train_detector` starts
+    from (its docstring says which), on the CPU, not yet frozen or in training mode."""
     head_replaced = None
     if checkpoint is not None:
         model, spec, _meta = load_checkpoint(checkpoint, device="cpu")
@@ -233,21 +217,16 @@ def train_detector(
             info = load_pretrained(model, weights)
             init = f"weights:{weights} ({info['loaded']} tensors)"
     assert spec is not None
-    if image_size is not None:
-        spec = replace(spec, extra={**spec.extra, "image_size": int(image_size)})
-    if val_samples is None and cfg.val_fraction > 0 and len(samples) >= 5:
-        samples, val_samples = split_samples(samples, cfg.val_fraction, cfg.seed)
-    val_samples = val_samples or []
-    if not samples:
-        raise ValueError("no training samples")
-    freeze = cfg.freeze_batchnorm
-    if freeze is None:
-        freeze = init != "random"
-    if cfg.freeze_stem and init != "random":
-        _freeze_stem(model, spec.backbone)
-    model.to(device)
+    return model, spec, init, head_replaced
+
+
+def optimizer_for(model, cfg: TrainConfig, *, new_head: bool = False):
+    """``(optimizer, params)`` over ``model``'s trainable parameters; a ``new_head``
+    (replaced classification head) learns ``cfg.new_head_lr_factor`` times faster."""
+    import torch
+
     params = [p for p in model.parameters() if p.requires_grad]
-    head = {id(p) for p in model.head.classification_head.parameters()} if head_replaced else set()
+    head = {id(p) for p in model.head.classification_head.parameters()} if new_head else set()
     groups = [
         {"params": [p for p in params if id(p) not in head], "lr_factor": 1.0},
         {"params": [p for p in params if id(p) in head], "lr_factor": cfg.new_head_lr_factor},
@@ -257,6 +236,87 @@ def train_detector(
         opt = torch.optim.SGD(groups, lr=cfg.lr, momentum=0.9, weight_decay=cfg.weight_decay)
     else:
         opt = torch.optim.AdamW(groups, lr=cfg.lr, weight_decay=cfg.weight_decay)
+    return opt, params
+
+
+def train_step(model, opt, params, batch: list[Sample], cfg: TrainConfig, step: int, device):
+    """One optimiser step of ``model`` (in training mode) on ``batch`` (already augmented):
+    the warm-up learning rate, the summed loss, gradient clipping.  Returns the losses."""
+    import torch
+
+    images = [to_tensor(s.image).to(device) for s in batch]
+    targets = [{k: v.to(device) for k, v in to_torch_target(s).items()} for s in batch]
+    for g in opt.param_groups:
+        warm = min(1.0, (step + 1) / max(cfg.warmup_steps, 1))
+        g["lr"] = cfg.lr * g["lr_factor"] * warm
+    loss_dict = model(images, targets)
+    loss = torch.stack(list(loss_dict.values())).sum()
+    if not torch.isfinite(loss):
+        raise FloatingPointError(
+            f"training loss became {float(loss)} at step {step}: lower lr "
+            f"(now {cfg.lr}) or raise warmup_steps"
+        )
+    opt.zero_grad()
+    loss.backward()
+    torch.nn.utils.clip_grad_norm_(params, cfg.grad_clip)
+    opt.step()
+    return {"loss": float(loss.detach()), **{k: float(v.detach()) for k, v in loss_dict.items()}}
+
+
+def set_training_mode(model, spec: DetectorSpec, cfg: TrainConfig, init: str) -> bool:
+    """Freeze what ``cfg`` freezes (the stem once, BatchNorm statistics) and put ``model`` in
+    training mode; returns whether BatchNorm is frozen (call again after each evaluation)."""
+    freeze = cfg.freeze_batchnorm
+    if freeze is None:
+        freeze = init != "random"
+    if cfg.freeze_stem and init != "random":
+        _freeze_stem(model, spec.backbone)
+    model.train()
+    if freeze:
+        _freeze_batchnorm(model)
+    return bool(freeze)
+
+
+def train_detector(
+    samples: list[Sample],
+    *,
+    spec: DetectorSpec | None = None,
+    checkpoint: str | PathLike[str] | None = None,
+    labels: Sequence[str] | None = None,
+    image_size: int | None = None,
+    weights: str | PathLike[str] | None = None,
+    imagenet: bool = False,
+    val_samples: list[Sample] | None = None,
+    config: TrainConfig | None = None,
+    show_progress: bool = True,
+) -> TrainResult:
+    """Train a detector on ``samples``.
+
+    Start from a ``checkpoint`` (fine-tuning; with ``labels`` other than the checkpoint's,
+    its classification head is replaced, :func:`replace_classification_head`, and the
+    samples' label indices refer to ``labels``), or build ``spec`` with random weights, with a
+    local ``weights`` file, or (``imagenet``) with the ImageNet backbone weights an
+    installed package ships.  Without ``val_samples`` a seeded ``val_fraction`` of the
+    samples validates; the weights of the best validation epoch are kept.
+    """
+    require_torch("Training a detector")
+    cfg = config or TrainConfig()
+    seed_everything(cfg.seed)
+    device = choose_device(cfg.device)
+    model, spec, init, head_replaced = prepare_model(
+        spec=spec, checkpoint=checkpoint, labels=labels, weights=weights, imagenet=imagenet
+    )
+    assert spec is not None
+    if image_size is not None:
+        spec = replace(spec, extra={**spec.extra, "image_size": int(image_size)})
+    if val_samples is None and cfg.val_fraction > 0 and len(samples) >= 5:
+        samples, val_samples = split_samples(samples, cfg.val_fraction, cfg.seed)
+    val_samples = val_samples or []
+    if not samples:
+        raise ValueError("no training samples")
+    freeze = set_training_mode(model, spec, cfg, init)
+    model.to(device)
+    opt, params = optimizer_for(model, cfg, new_head=head_replaced is not None)
     rng = np.random.default_rng(cfg.seed)
     detector = Detector(model, spec)
     steps_per_epoch = int(np.ceil(len(samples) / cfg.batch_size))
@@ -281,27 +341,12 @@ def train_detector(
                 batch = [samples[j] for j in order[i : i + cfg.batch_size]]
                 if cfg.augment:
                     batch = [augment(s, rng) for s in batch]
-                images = [to_tensor(s.image).to(device) for s in batch]
-                targets = [{k: v.to(device) for k, v in to_torch_target(s).items()} for s in batch]
-                n_boxes += sum(len(t["boxes"]) for t in targets)
-                for g in opt.param_groups:
-                    warm = min(1.0, (step + 1) / max(cfg.warmup_steps, 1))
-                    g["lr"] = cfg.lr * g["lr_factor"] * warm
-                loss_dict = model(images, targets)
-                loss = torch.stack(list(loss_dict.values())).sum()
-                if not torch.isfinite(loss):
-                    raise FloatingPointError(
-                        f"training loss became {float(loss)} at step {step}: lower lr "
-                        f"(now {cfg.lr}) or raise warmup_steps"
-                    )
-                opt.zero_grad()
-                loss.backward()
-                torch.nn.utils.clip_grad_norm_(params, cfg.grad_clip)
-                opt.step()
+                n_boxes += sum(len(s.boxes) for s in batch)
+                out = train_step(model, opt, params, batch, cfg, step, device)
                 step += 1
-                losses.append(float(loss.detach()))
-                for k, v in loss_dict.items():
-                    parts.setdefault(k, []).append(float(v.detach()))
+                losses.append(out.pop("loss"))
+                for k, v in out.items():
+                    parts.setdefault(k, []).append(v)
                 bar.advance(1, description=f"training  epoch {epoch + 1}  loss {losses[-1]:.3f}")
             if not losses:
                 break
