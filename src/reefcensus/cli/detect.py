@@ -80,6 +80,7 @@ def _train(
     splits: Path | None = None,
     negatives: bool = False,
     ignore_labels: bool = False,
+    min_stride: int = 8,
 ) -> None:
     import numpy as np
 
@@ -90,6 +91,8 @@ def _train(
 
     if image_size is not None and image_size < 16:
         raise ReefcensusError(f"--image-size {image_size}: expected a long side of 16 px or more")
+    if min_stride not in (8, 16):
+        raise ReefcensusError(f"--min-stride {min_stride}: expected 8 or 16")
     with _about():
         known = None
         if checkpoint is not None:
@@ -161,6 +164,7 @@ def _train(
                 backbone=backbone or default_backbone(),
                 box_size_px=float(target_size or data.get("median_box_px", 32.0)),
                 tile_size=tile_size,
+                min_stride=min_stride,
             )
         cfg = TrainConfig(
             epochs=epochs,
@@ -241,6 +245,10 @@ def train(
     splits: Splits = None,
     negatives: Negatives = False,
     ignore_labels: IgnoreLabels = False,
+    min_stride: Annotated[
+        int,
+        typer.Option(help="finest feature map: 8 (animals of 10-20 px) or 16 (faster per step)"),
+    ] = 8,
     as_json: JsonFlag = False,
 ) -> None:
     """Train a RetinaNet from scratch or from local weights on raw images and/or a mosaic."""

@@ -50,6 +50,9 @@ class DetectorSpec:
     image_std: tuple[float, float, float] = IMAGENET_STD
     #: cap on detections per image/tile (COCO's 100 caps recall on dense tiles)
     detections_per_image: int = 300
+    #: the finest feature map's stride: 8 (animals of ~10-20 px) or 16 (no stride-8 level:
+    #: faster per step, the same anchors on a coarser grid; README "real imagery")
+    min_stride: int = 8
     extra: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
@@ -61,6 +64,10 @@ class DetectorSpec:
             raise ValueError(f"unknown backbone '{self.backbone}' (one of {sorted(BACKBONES)})")
         if not self.box_size_px > 0:
             raise ValueError(f"box_size_px must be positive, got {self.box_size_px}")
+        if self.min_stride not in (8, 16):
+            raise ValueError(f"min_stride must be 8 or 16, got {self.min_stride}")
+        if self.min_stride != 8 and self.backbone == "resnet50_fpn_v2":
+            raise ValueError("resnet50_fpn_v2 has torchvision's fixed levels: min_stride 8 only")
 
     def to_dict(self) -> dict:
         d = asdict(self)
@@ -93,21 +100,27 @@ def _fpn(body, return_layers: dict[str, str], in_channels: list[int], out_channe
     )
 
 
+def _levels(spec: DetectorSpec, stages: dict[int, tuple[str, int]]):
+    """The FPN inputs (``return_layers``, channels) of the stages from ``spec.min_stride``."""
+    kept = [stages[s] for s in sorted(stages) if s >= spec.min_stride]
+    return {name: str(i) for i, (name, _) in enumerate(kept)}, [c for _, c in kept]
+
+
 def _mobilenet_v2(spec: DetectorSpec):
     from torchvision.models import mobilenet_v2
 
     features = mobilenet_v2(weights=None).features
     # blocks 6, 13 and 17 end the stride-8, -16 and -32 stages (32, 96, 320 channels)
-    return _fpn(features, {"6": "0", "13": "1", "17": "2"}, [32, 96, 320], spec.fpn_channels)
+    layers, channels = _levels(spec, {8: ("6", 32), 16: ("13", 96), 32: ("17", 320)})
+    return _fpn(features, layers, channels, spec.fpn_channels)
 
 
 def _resnet18(spec: DetectorSpec):
     from torchvision.models import resnet18
 
     body = resnet18(weights=None)
-    return _fpn(
-        body, {"layer2": "0", "layer3": "1", "layer4": "2"}, [128, 256, 512], spec.fpn_channels
-    )
+    layers, channels = _levels(spec, {8: ("layer2", 128), 16: ("layer3", 256), 32: ("layer4", 512)})
+    return _fpn(body, layers, channels, spec.fpn_channels)
 
 
 BACKBONES: dict[str, Callable[[DetectorSpec], Any] | None] = {
@@ -148,7 +161,7 @@ def build_detector(spec: DetectorSpec):
         factory = BACKBONES[spec.backbone]
         assert factory is not None
         backbone = factory(spec)
-        n_levels = 4
+        n_levels = len(backbone.body.return_layers) + 1  # + the pooled level
         model = RetinaNet(backbone, num_classes=n)
     sizes = anchor_sizes(spec.box_size_px, n_levels)
     model.anchor_generator = AnchorGenerator(sizes, ((0.5, 1.0, 2.0),) * n_levels)
