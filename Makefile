@@ -43,6 +43,8 @@ demo: setup
 
 bench: setup
 	$(PY) benchmarks/run.py --out bench-results
+	# the detector on real photographs against bare torchvision (a few minutes of CPU)
+	$(PY) benchmarks/bench_detector_real.py --out bench-results
 
 lint: setup
 	$(VENV)/bin/ruff check src tests benchmarks
