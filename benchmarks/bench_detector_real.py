@@ -226,7 +226,17 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--steps", type=int, default=STEPS)
     ap.add_argument("--size", type=int, default=SIZE)
     ap.add_argument("--batch", type=int, default=BATCH)
+    ap.add_argument(
+        "--threads",
+        type=int,
+        default=None,
+        help="torch threads (default: torch's; 1 on a busy machine)",
+    )
     args = ap.parse_args(argv)
+    if args.threads is not None:
+        import torch
+
+        torch.set_num_threads(args.threads)
     res = bench_detector_real(args.steps, args.size, args.batch)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
