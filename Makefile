@@ -53,6 +53,8 @@ bench: setup
 	mkdir -p bench-results
 	$(PY) -m pytest benchmarks -p no:cacheprovider -o python_files='bench_*.py' \
 		--benchmark-json=bench-results/benchmarks.json --benchmark-columns=min,mean,rounds
+	# the detector on real photographs against bare torchvision (a few minutes of CPU)
+	$(PY) benchmarks/bench_detector_real.py --out bench-results
 
 lint: setup
 	$(VENV)/bin/ruff check src tests benchmarks
