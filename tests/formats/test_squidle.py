@@ -17,7 +17,10 @@ from reefcensus.formats import read_annotations
 from reefcensus.formats.squidle import read_squidle_csv
 
 EXPORT = (
-    Path(__file__).parents[1] / "data" / "real" / "squidle_scivision_annotations_artificial_objects.csv"
+    Path(__file__).parents[1]
+    / "data"
+    / "real"
+    / "squidle_scivision_annotations_artificial_objects.csv"
 )
 
 

@@ -232,6 +232,7 @@ def optimizer_for(model, cfg: TrainConfig, *, new_head: bool = False):
         {"params": [p for p in params if id(p) in head], "lr_factor": cfg.new_head_lr_factor},
     ]
     groups = [g for g in groups if g["params"]]
+    opt: torch.optim.Optimizer
     if cfg.optimizer == "sgd":
         opt = torch.optim.SGD(groups, lr=cfg.lr, momentum=0.9, weight_decay=cfg.weight_decay)
     else:
