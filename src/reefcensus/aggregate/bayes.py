@@ -44,6 +44,7 @@ import pandas as pd
 from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import min_weight_full_bipartite_matching
 
+from reefcensus.aggregate.density import habitat_inputs, no_habitat
 from reefcensus.aggregate.links import gated_links
 from reefcensus.aggregate.motion import RandomWalkModel
 from reefcensus.errors import InputError
@@ -102,6 +103,12 @@ class Priors:
     #: each detection the method calls real is weighed by its score's likelihood ratio; None:
     #: scores are not used
     score_model: Any = None
+    #: the habitat covariates of the density (:class:`~reefcensus.aggregate.covariates.
+    #: DensityCovariates`): ln ρ(x) = ln ρ + b · z(x), b learnt (:mod:`.density`); None:
+    #: a homogeneous density
+    density_covariates: Any = None
+    #: b fixed instead of learnt (one per covariate; the MAP without a chain)
+    density_coefficients: tuple[float, ...] | None = None
 
 
 @dataclass
@@ -135,6 +142,11 @@ class LabelPosterior:
     walk_bounds: tuple[tuple[float, float], tuple[float, float]] | None = None
     #: the (σ², localisation error) the miss terms were computed at
     walk_plug_in: tuple[float, float] | None = None
+    #: the habitat coefficients b per kept sweep (S, C) and their covariates; the
+    #: detections on nodata cells (given the mean habitat)
+    coefficient_samples: np.ndarray | None = None
+    covariates: Any = None
+    habitat_nodata: int = 0
 
     def _walk_summary(self) -> dict[str, Any]:
         out: dict[str, Any] = {}
@@ -225,6 +237,11 @@ class LabelPosterior:
                         f"{name} learnt at the end of its range ({med:.3g}; range "
                         f"{lo:.3g}-{hi:.3g}): give it, or widen the range"
                     )
+        if self.habitat_nodata:
+            notes.append(
+                f"{self.habitat_nodata} detection(s) on nodata cells of the covariates (outside "
+                "the footprints): given the mean habitat"
+            )
         out["model_check"] = check
         out["notes"] = notes
         return out
@@ -264,9 +281,19 @@ class LabelPosterior:
                 float(v) for v in np.quantile(self.density_samples, [0.025, 0.975])
             ],
             **self._walk_summary(),
+            **self._habitat_summary(),
             "samples": len(self.abundance_samples),
             **self.diagnostics(),
         }
+
+    def _habitat_summary(self) -> dict[str, Any]:
+        if self.covariates is None or self.coefficient_samples is None:
+            return {}
+        from reefcensus.aggregate.density import coefficient_summary
+
+        return coefficient_summary(
+            self.covariates, self.coefficient_samples, self.habitat_nodata, self.sampled
+        )
 
 
 def sampler_settings(
@@ -751,14 +778,21 @@ def _sample(
     rho = np.full(n, model.density_per_m2) if birth_density is None else np.asarray(birth_density)
     birth_base = np.log(rho * model.footprint_area_m2) + score_ratio  # so does a start
     rho_ref = float(model.density_per_m2)
+    covariates = priors.density_covariates
+    det_z, nodata = (None, 0) if covariates is None else covariates.standardised(x, y)
+    fixed_b = priors.density_coefficients
+    if det_z is not None and fixed_b is not None:  # b known: a start's term b · z
+        birth_base = birth_base + det_z @ np.asarray(fixed_b, float)
 
-    def weights(p_detect: float, gi: int, lam: float, rho: float, link_ds: np.ndarray):
+    def weights(
+        p_detect: float, gi: int, lam: float, rho: float, link_ds: np.ndarray, hab: Any = 0.0
+    ):
         """Birth, end and link log-weights (the sampler's B, E, L) at these parameters; the
-        miss terms are those of P_D grid point ``gi``."""
+        miss terms are those of P_D grid point ``gi``; ``hab``: each start's b · z."""
         lpd, llam = np.log(p_detect), np.log(lam)
         col = int(np.flatnonzero(columns == gi)[0])
         return (
-            birth_base + np.log(rho / rho_ref) + lpd - llam + before[0, :, col],
+            birth_base + np.log(rho / rho_ref) + lpd - llam + before[0, :, col] + hab,
             after[0, :, col].astype(float),
             link_ds + lpd - llam + between[0, :, col],
         )
@@ -779,12 +813,22 @@ def _sample(
             map_score=score,
             map_abundance=map_count,
             sampled=False,
+            coefficient_samples=None if fixed_b is None else np.asarray([fixed_b], float),
+            covariates=covariates,
+            habitat_nodata=nodata,
         )
     out_ptr, in_ptr, in_src, in_lid = _csr(n, src, dst)
     birth, end, link = weights(grid[gi0], gi0, lam0, rho_ref, ds)
     succ, alarm, _ = map_sparse(n, src, dst, link, birth, end)
     aeff = np.zeros((1, 0))
-    if priors.learn_density and len(img_t):
+    habitat = no_habitat(n, len(grid))
+    if det_z is not None and fixed_b is None:
+        if not priors.learn_density or not len(img_t):
+            raise ValueError("density covariates need the density learnt (learn_density)")
+        aeff, habitat = habitat_inputs(
+            covariates, det_z, img_t, boxes, float(plug_model.sigma2_m2_per_s), grid, int(seed)
+        )
+    elif priors.learn_density and len(img_t):
         # A_eff(P_D) from the first 5,000 images, scaled to all (a survey of similar legs)
         w = min(len(img_t), 5000)
         span = max(float(img_t[w - 1] - img_t[0]), 1.0)
@@ -861,10 +905,11 @@ def _sample(
                 link_r2,
                 link_const,
                 link_r2max,
+                habitat,
             )
         )
-    k_s, g_s, lam_s, _, rho_s, _, s2_s, loc_s, t_obs, t_rep = (
-        np.concatenate([r[i] for r in results]) for i in range(10)
+    k_s, g_s, lam_s, _, rho_s, _, s2_s, loc_s, t_obs, t_rep, b_s = (
+        np.concatenate([r[i] for r in results]) for i in range(11)
     )
     real_count = np.sum([r[3] for r in results], axis=0)
     if fine and len(g_s):
@@ -888,7 +933,8 @@ def _sample(
             ).link(link_dt, x[dst] - x[src], y[dst] - y[src])[0]
             + score_ratio[dst]
         )
-    birth, end, link = weights(p_mean, gi_mean, lam_mean, rho_mean, link_ds)
+    hab_mean = det_z @ b_s.mean(axis=0) if det_z is not None and len(b_s) else 0.0
+    birth, end, link = weights(p_mean, gi_mean, lam_mean, rho_mean, link_ds, hab_mean)
     # the MAP association at the posterior mean of the parameters ...
     map_succ, map_alarm, score = map_sparse(n, src, dst, link, birth, end)
     map_count = count_tracks(map_succ, map_alarm)
@@ -927,6 +973,9 @@ def _sample(
         check_far_links=(t_obs, t_rep) if walk_learnt else None,
         check_seen_once=(once, float(p_once.sum()), float((p_once * (1 - p_once)).sum())),
         walk_bounds=((lo_s2, hi_s2), (lo_loc, hi_loc)),
+        coefficient_samples=b_s if det_z is not None else None,
+        covariates=covariates,
+        habitat_nodata=nodata,
     )
 
 
@@ -941,7 +990,11 @@ def _priors_record(priors: Priors) -> dict[str, Any]:
         "localisation_sd_range_m": list(priors.localisation_sd_range_m)
         if priors.learn_localisation
         else None,
-    }
+    } | (
+        {}
+        if priors.density_covariates is None
+        else {"density_covariates": priors.density_covariates.record()}
+    )
 
 
 def aggregate_bayes(
@@ -1016,6 +1069,8 @@ def aggregate_bayes(
         used = given
         label_model = model
         fixed = given.p_detect is not None and given.false_alarms_per_image is not None
+        # the habitat's coefficients are learnt by a chain, even with P_D and λ fixed
+        fixed = fixed and given.density_covariates is None
         pilot = None  # the chain on the first learn_max detections, for a large survey
         if not fixed and (not posterior or (len(sub) > learn_max and given.p_detect is None)):
             first = sub.iloc[:learn_max]
@@ -1048,6 +1103,13 @@ def aggregate_bayes(
                 learn_sigma2=False,
                 learn_localisation=False,
             )
+            if learnt.coefficient_samples is not None:  # the habitat's b: its posterior mean
+                used = replace(
+                    used,
+                    density_coefficients=tuple(
+                        float(v) for v in learnt.coefficient_samples.mean(axis=0)
+                    ),
+                )
             label_model = replace(model, density_per_m2=float(learnt.density_samples.mean()))
             if learnt.sigma2_samples is not None:  # σ² learnt too: its posterior mean
                 label_model = replace(

@@ -81,6 +81,12 @@ def _score_note(model, label: str) -> str:
     )
 
 
+def _covariates_note(covariates) -> str:
+    return "density covariates (standardised over the footprints): " + "; ".join(
+        f"{r.name} mean {r.mean:.3g}, s.d. {r.sd:.3g}" for r in covariates.rasters
+    )
+
+
 def _p_detect_from_stationary(
     settings: BayesSettings,
     evidence: list[pd.DataFrame],
@@ -141,6 +147,7 @@ def priors_from_settings(
     base: Path | None = None,
     convention: str = "zyx-body",
     name: Callable[[str], str] = str,
+    crs: str | None = None,
 ) -> DerivedPriors:
     """The bayes priors of ``settings`` for the labels of ``localised``.
 
@@ -152,7 +159,10 @@ def priors_from_settings(
     (:func:`~reefcensus.aggregate.evidence.false_alarm_prior_from_annotations`);
     ``scores_from_verdicts``: each label's score model.  ``verdicts`` relative to ``base``;
     ``names``: the input files, ``name``: how a setting is called where it was given
-    (``"aggregate.verdicts"``, ``"--verdicts"``), both for the errors."""
+    (``"aggregate.verdicts"``, ``"--verdicts"``), both for the errors.
+    ``density_covariates``: the rasters read and checked over ``footprints``
+    (:func:`~reefcensus.aggregate.covariates.load_covariates`, relative to ``base``; ``crs``
+    the detections' CRS where known), in every label's priors."""
     from reefcensus.aggregate.evidence import (
         false_alarm_prior_from_annotations,
         score_models_from_annotations,
@@ -184,6 +194,18 @@ def priors_from_settings(
         learn_sigma2=_learnt(settings, "learn_sigma2", "sigma2_m2_per_s"),
         learn_localisation=_learnt(settings, "learn_localisation", "localisation_sd_m"),
     )
+    if settings.density_covariates:
+        from reefcensus.aggregate.covariates import load_covariates
+
+        covariates = load_covariates(
+            list(settings.density_covariates),
+            footprints,
+            crs=crs,
+            base=base,
+            field=name("density_covariates"),
+        )
+        base_priors = replace(base_priors, density_covariates=covariates)
+        out.notes.append(_covariates_note(covariates))
     out.priors = base_priors
     verdicts = settings.verdicts
     if verdicts is not None and not verdicts.is_absolute() and base is not None:

@@ -25,6 +25,8 @@ from math import erf, exp, log, sqrt
 import numba as nb
 import numpy as np
 
+from reefcensus.aggregate.density import habitat_area, habitat_birth, habitat_step
+
 _SQRT2 = sqrt(2.0)
 
 
@@ -399,17 +401,20 @@ def miss_terms(
 
 
 @nb.njit(cache=True, parallel=True)
-def effective_area(img_t, boxes, sigma2, grid, n_walkers, seed, margin):
-    """``A_eff(P_D)`` on the grid (m²): the area over which an animal present at the start
-    would be detected at least once, ``∫ P(detected >= 1 | starts at x) dx``.  ``n_walkers``
-    random walks start uniformly over the footprints' bounding box grown by ``margin`` and
-    are followed through every image (in ``c`` footprints: ``1 - (1 - P_D)^c``)."""
+def walker_visits(img_t, boxes, sigma2, grid, n_walkers, seed, margin):
+    """``(acc, first_x, first_y, area)``: ``n_walkers`` random walks started uniformly over
+    the footprints' bounding box grown by ``margin`` (its ``area``, m²) and followed through
+    every image: each walker's probability of being detected at least once at each P_D of
+    the grid, ``acc`` (W, G) (in ``c`` footprints: ``1 - (1 - P_D)^c``), and where it was
+    inside a footprint first (W,) each; NaN where never)."""
     m, G = img_t.shape[0], grid.shape[0]
     bx0, by0, bx1, by1 = boxes
     x0, y0 = bx0.min() - margin, by0.min() - margin
     x1, y1 = bx1.max() + margin, by1.max() + margin
     area = (x1 - x0) * (y1 - y0)
     acc = np.zeros((n_walkers, G))
+    first_x = np.full(n_walkers, np.nan)
+    first_y = np.full(n_walkers, np.nan)
     base = _mix(np.uint64(seed) * np.uint64(0x9E3779B97F4A7C15) + np.uint64(7))
     for w in nb.prange(n_walkers):
         state = _mix(base + np.uint64(w) * np.uint64(0xD1B54A32D192ED03))
@@ -429,9 +434,21 @@ def effective_area(img_t, boxes, sigma2, grid, n_walkers, seed, margin):
                 cy += sd * n2
                 tp = img_t[i]
             if bx0[i] <= cx <= bx1[i] and by0[i] <= cy <= by1[i]:
+                if c == 0:
+                    first_x[w], first_y[w] = cx, cy
                 c += 1
         for g in range(G):
             acc[w, g] = 1.0 - (1.0 - grid[g]) ** c
+    return acc, first_x, first_y, area
+
+
+@nb.njit(cache=True, parallel=True)  # parallel: its means summed as they always were
+def effective_area(img_t, boxes, sigma2, grid, n_walkers, seed, margin):
+    """``A_eff(P_D)`` on the grid (m²): the area over which an animal present at the start
+    would be detected at least once, ``∫ P(detected >= 1 | starts at x) dx``, from the
+    walkers of :func:`walker_visits`."""
+    acc, _, _, area = walker_visits(img_t, boxes, sigma2, grid, n_walkers, seed, margin)
+    G = grid.shape[0]
     out = np.zeros(G)
     for g in range(G):
         out[g] = area * acc[:, g].mean()
@@ -642,6 +659,15 @@ def gibbs(
         np.zeros(0),
         np.zeros(0),
         np.zeros(0),
+        (
+            np.zeros((succ.shape[0], 0)),
+            np.zeros((0, 0)),
+            np.zeros((0, grid.shape[0])),
+            np.zeros((0, 0)),
+            np.zeros((0, 0)),
+            np.zeros(0),
+            np.array([1.0, 0.2]),
+        ),
     )[:6]
 
 
@@ -687,6 +713,7 @@ def _chain(
     link_r2,
     link_const,
     link_r2max,
+    habitat,
 ):
     """:func:`gibbs`, and with ``learn_walk`` the walk's σ² and localisation error learnt
     too (see :func:`gibbs_walk`)."""
@@ -728,6 +755,18 @@ def _chain(
     loc_out = np.zeros(kept)
     t_obs = np.zeros(kept, dtype=np.int64)
     t_rep = np.zeros(kept, dtype=np.int64)
+    # the habitat's coefficients b (:mod:`.density`): ln ρ(x) = ln ρ + b · z(x)
+    n_cov = habitat[0].shape[1]
+    hab_on = n_cov > 0 and learn_rho
+    beta = habitat[5].copy()
+    beta_out = np.zeros((kept, n_cov))
+    hab_steps = np.full(n_cov, habitat[6][1])
+    hab_lin = np.zeros(n)
+    hab_aeff = np.zeros(G)
+    hab_work = np.zeros(G)
+    if hab_on:
+        habitat_birth(hab_lin, habitat, beta)
+        habitat_area(hab_aeff, habitat, beta)
     if fixed_gi >= 0:
         gi = fixed_gi
     if fixed_lam > 0:
@@ -738,6 +777,8 @@ def _chain(
         lrho = log(rho / rho_ref)
         for j in range(n):
             birth[j] = birth_base[j] + lrho + lpd - llam + before[si, j, gi]
+            if hab_on:
+                birth[j] += hab_lin[j]
             end[j] = after[si, j, gi]
         for li in range(L):
             link[li] = (ds_cur[li] if walk_on else ds[si, li]) + lpd - llam + between[si, li, gi]
@@ -895,7 +936,7 @@ def _chain(
             )
             if learn_rho:  # the animals never detected: exp(-ρ A_eff(P_D))
                 for g in range(G):
-                    lpg[g] -= rho * aeff[si, g]
+                    lpg[g] -= rho * (hab_aeff[g] if hab_on else aeff[si, g])
             gi = _draw(lpg, G, np.random.random())
         if fixed_si < 0 and S > 1:  # σ² on its grid, given the association, P_D and ρ
             for q in range(S):
@@ -916,7 +957,16 @@ def _chain(
                 for q in range(S):
                     lps[q] -= rho * aeff[q, gi]
             si = _draw(lps, S, np.random.random())
-        if learn_rho:
+        if hab_on:  # b given the association and P_D, ρ integrated out; then ρ given b
+            k_now = habitat_step(
+                beta, hab_steps, habitat, alarm, pred, rho_shape, rho_rate, gi,
+                sweep < burn_in, hab_work,
+            )  # fmt: skip
+            habitat_birth(hab_lin, habitat, beta)
+            habitat_area(hab_aeff, habitat, beta)
+            rho = np.random.gamma(rho_shape + k_now, 1.0 / (rho_rate + hab_aeff[gi]))
+            rho = max(rho, 1e-12)
+        elif learn_rho:
             k_now = 0
             for j in range(n):
                 if not alarm[j] and pred[j] < 0:
@@ -936,13 +986,18 @@ def _chain(
             lam_out[s] = lam
             rho_out[s] = rho
             s_out[s] = si
+            for c in range(n_cov):
+                beta_out[s, c] = beta[c]
             if walk_on:
                 s2_out[s] = exp(ls2)
                 loc_out[s] = exp(lloc)
                 t_obs[s], t_rep[s] = _walk_check(
                     succ, succ_link, alarm, link_dt, link_r2, link_r2max, ls2, lloc
                 )
-    return k_out, g_out, lam_out, real_count, rho_out, s_out, s2_out, loc_out, t_obs, t_rep
+    return (
+        k_out, g_out, lam_out, real_count, rho_out, s_out, s2_out, loc_out, t_obs, t_rep,
+        beta_out,
+    )  # fmt: skip
 
 
 @nb.njit(cache=True)
@@ -987,6 +1042,7 @@ def gibbs_walk(
     link_r2,
     link_const,
     link_r2max,
+    habitat,
 ):
     """:func:`gibbs` with the walk's σ² and the localisation error learnt in the chain.
 
@@ -1000,7 +1056,14 @@ def gibbs_walk(
     ``between`` and ``aeff`` stay those given (S = 1: computed at one walk, the caller's
     plug-in).  Returns :func:`gibbs`'s arrays and, per kept sweep, σ², the localisation
     error, and the posterior predictive check's observed and replicated counts of far links
-    (``link_r2max`` (L,): each link's largest squared length the gates let through)."""
+    (``link_r2max`` (L,): each link's largest squared length the gates let through).
+
+    ``habitat``: the density's habitat covariates (:mod:`reefcensus.aggregate.density`), the
+    tuple (detections' z (n, C), walkers' z (W, C), walkers' detection weights (W, G), cells
+    of all the footprints (K, C) and of the walked ones (K', C), b's start (C,), (prior
+    s.d., first step)); with C = 0 (:func:`~reefcensus.aggregate.density.no_habitat`) the
+    density is homogeneous and the chain the same, draw for draw.  Returns b per kept sweep
+    (S, C) last."""
     return _chain(
         out_ptr,
         out_dst,
@@ -1042,6 +1105,7 @@ def gibbs_walk(
         link_r2,
         link_const,
         link_r2max,
+        habitat,
     )
 
 

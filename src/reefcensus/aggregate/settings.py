@@ -186,6 +186,13 @@ class BayesSettings(_WalkSettings):
         "learnt unless localisation_sd_m is given (then known); false: localisation_sd_m is "
         "known",
     )
+    density_covariates: list[str] = Field(
+        default_factory=list,
+        description="habitat covariates of the density, GeoTIFFs FILE.tif[:band] in the "
+        "detections' CRS covering the footprints: ln ρ(x) = ln ρ + b · z(x), each b (per "
+        "standard deviation of its covariate over the footprints) learnt with a 95 % "
+        "interval; none: one density everywhere",
+    )
     chains: int = Field(
         default=2,
         ge=1,
@@ -216,6 +223,8 @@ class BayesSettings(_WalkSettings):
                 'verdicts is read only with false_alarm_prior = "from-verdicts" or '
                 "scores_from_verdicts = true"
             )
+        if self.density_covariates and not self.learn_density:
+            raise ValueError("density_covariates needs learn_density = true (b is learnt with ρ)")
         if self.p_detect_prior != "from-stationary":
             unread = [f for f in _STATIONARY_EVIDENCE if f in given(self)]
             if unread:

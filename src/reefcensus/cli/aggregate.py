@@ -46,6 +46,8 @@ _USE = {
     "scores_from_verdicts": " (needs 5 of each with a score). Use it when the detector's "
     "scores separate true from false detections",
     "learn_sigma2": ". Use it when σ² is not known from tagged or tracked animals",
+    "density_covariates": ". Use it to learn how the animals' density follows the habitat "
+    "(the species-habitat effect) and to count with it",
 }
 
 
@@ -60,6 +62,8 @@ def _default_text(field: str) -> str:
         value = SETTINGS[method].model_fields[field].get_default(call_default_factory=True)
         if isinstance(value, tuple):
             return ",".join(f"{v:g}" for v in value)
+        if isinstance(value, list):
+            return ""
         return (
             ""
             if value is None or isinstance(value, bool)
@@ -118,6 +122,10 @@ def method_settings(
                 f"--method {method}"
             )
     values = {k: _pair(v, k) if k in _DERIVED else v for k, v in values.items()}
+    if isinstance(values.get("density_covariates"), str):  # 'a.tif:2,b.tif'
+        values["density_covariates"] = [
+            v.strip() for v in values["density_covariates"].split(",") if v.strip()
+        ]
     known = {k: v for k, v in (defaults or {}).items() if k in model.model_fields}
     try:
         settings = model.model_validate(known | values)
@@ -221,6 +229,7 @@ def _bayes_priors(
     names: str,
     convention: str,
     notes: list[str],
+    crs: str | None = None,
 ):
     """``(priors, table)``: the priors of the settings and the survey's evidence, and the
     table less the stationary targets' rows when they are evidence of P_D."""
@@ -249,6 +258,7 @@ def _bayes_priors(
         names=names,
         convention=convention,
         name=_flag,
+        crs=crs,
     )
     # the P_D prior's note first, then what it left out, then each label's
     notes += found.notes[:1] + left_out + found.notes[1:] if left_out else found.notes
@@ -325,6 +335,15 @@ def _input_table(preset: str | None, seed: int, localised: Path | None):
     return table, foot, defaults, notes
 
 
+def _detections_crs(crs: str | None, localised: Path | None) -> str | None:
+    """The detections' CRS: --crs, else the input GeoPackage's, else unknown (None)."""
+    if crs is None and localised is not None and localised.suffix.lower() == ".gpkg":
+        import pyogrio
+
+        crs = pyogrio.read_info(localised)["crs"]
+    return crs
+
+
 def _write_outputs(result, output: Path, crs: str | None, localised: Path | None) -> dict:
     """The individuals GeoPackage and, beside it, the hypotheses, assignments, rejected and
     abundance tables; returns their paths."""
@@ -353,6 +372,18 @@ def _write_outputs(result, output: Path, crs: str | None, localised: Path | None
         result.abundance_pmf.to_csv(pmf_path, index=False)
         outputs["abundance_pmf"] = str(pmf_path)
     return outputs
+
+
+def _habitat_line(h: dict) -> str:
+    """One covariate's species-habitat effect, as printed."""
+    iv = h["coefficient_per_sd_95"]
+    within = f" (95 % {iv[0]:+.2f} to {iv[1]:+.2f})" if iv is not None else " (no interval)"
+    return (
+        f"  habitat {h['name']}: ln density {h['coefficient_per_sd_mean']:+.2f} per s.d. "
+        f"({h['covariate_sd']:.3g}){within}, density x{h['density_factor_per_sd']:.2f} per "
+        f"s.d.; {h['coefficient_per_unit_mean']:+.3g} per unit"
+        + ("" if iv is None else "" if h["excludes_0"] else "; the interval covers 0")
+    )
 
 
 def _summary_lines(summary: dict, m: dict, bayes: bool) -> list[str]:
@@ -401,6 +432,7 @@ def _summary_lines(summary: dict, m: dict, bayes: bool) -> list[str]:
                     else ""
                 )
             )
+            lines += [_habitat_line(h) for h in v.get("density_covariates", [])]
             lines += [f"  note: {n}" for n in v.get("notes", [])]
     elif "abundance_low_95" in m:
         lines.append(f"  95 % interval {m['abundance_low_95']}-{m['abundance_high_95']}")
@@ -418,6 +450,7 @@ def _run(
     stationary: Path | None,
     convention: str,
     footprints: Path | None,
+    crs: str | None = None,
 ):
     """``(result, settings, derived priors or None)``: every input checked, then the method
     run."""
@@ -471,6 +504,7 @@ def _run(
             names=names or f"--preset {preset}",
             convention=convention,
             notes=notes,
+            crs=_detections_crs(crs, localised),
         )
     check_detections(table, localised)  # the rows aggregated (not the evidence of P_D)
     for note in notes:
@@ -515,6 +549,7 @@ def aggregate(
     learn_density: Annotated[bool | None, _setting("learn_density")] = None,
     learn_sigma2: Annotated[bool | None, _setting("learn_sigma2")] = None,
     learn_localisation: Annotated[bool | None, _setting("learn_localisation")] = None,
+    density_covariates: Annotated[str | None, _setting("density_covariates")] = None,
     chains: Annotated[int | None, _setting("chains")] = None,
     sweeps: Annotated[int | None, _setting("sweeps")] = None,
     posterior: Annotated[bool | None, _setting("posterior")] = None,
@@ -570,6 +605,7 @@ def aggregate(
         stationary=stationary,
         convention=convention,
         footprints=footprints,
+        crs=crs,
     )
     out = _record(result, found)
     if output is not None:

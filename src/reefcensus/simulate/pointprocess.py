@@ -42,6 +42,11 @@ class PointProcessConfig:
     #: None: no scores
     score_true_beta: tuple[float, float] | None = None
     score_false_beta: tuple[float, float] | None = None
+    #: habitat covariates (:mod:`reefcensus.simulate.habitat`): one smooth standardised
+    #: field per entry, the start density proportional to exp(Σ b_c z_c); None: no habitat
+    habitat_effect: tuple[float, ...] | None = None
+    habitat_scale_m: float = 8.0
+    habitat_cell_m: float = 0.25
 
     def count(self, rng: np.random.Generator) -> int:
         if self.n_individuals is not None:
@@ -204,6 +209,8 @@ class PointProcessSurvey:
     footprints: pd.DataFrame  # image_id, timestamp, x, y, xmin, ymin, xmax, ymax
     config: PointProcessConfig
     seed: int
+    #: the habitat covariates the start density followed (``habitat_effect``), else None
+    habitat: Any = None
 
     def summary(self) -> dict:
         return {
@@ -239,6 +246,21 @@ def simulate_point_process(
         cfg = replace(cfg, **overrides)
     rng = np.random.default_rng(seed)
     n = cfg.count(rng)
+    habitat = None
+    if cfg.habitat_effect is not None:
+        from reefcensus.simulate.habitat import habitat_rasters
+
+        if start_density is not None:
+            raise ValueError("give habitat_effect or start_density, not both")
+        habitat = habitat_rasters(
+            cfg.region_x_m,
+            cfg.region_y_m,
+            cfg.habitat_effect,
+            seed=seed,
+            scale_m=cfg.habitat_scale_m,
+            cell_m=cfg.habitat_cell_m,
+        )
+        start_density = (habitat.start_weights(), habitat.bounds)
     if start_density is None:
         start = rng.uniform([0, 0], [cfg.region_x_m, cfg.region_y_m], size=(n, 2))
     else:
@@ -305,12 +327,13 @@ def simulate_point_process(
         }
     )
     foot = path.assign(xmin=path.x - fx, ymin=path.y - fy, xmax=path.x + fx, ymax=path.y + fy)
-    return PointProcessSurvey(det, tracks, foot, cfg, seed)
+    return PointProcessSurvey(det, tracks, foot, cfg, seed, habitat)
 
 
 def write_point_process(survey: PointProcessSurvey, out_dir) -> dict[str, str]:
-    """Write ``detections.csv``, ``tracks.csv``, ``footprints.csv`` and ``simulation.json``
-    (config and seed) into ``out_dir``; returns the paths."""
+    """Write ``detections.csv``, ``tracks.csv``, ``footprints.csv``, ``simulation.json``
+    (config and seed) and, with a habitat, ``habitat.tif`` (one band per covariate) into
+    ``out_dir``; returns the paths."""
     import json
     from pathlib import Path
 
@@ -325,6 +348,8 @@ def write_point_process(survey: PointProcessSurvey, out_dir) -> dict[str, str]:
         p = out / f"{name}.csv"
         table.to_csv(p, index=False, float_format="%.6f")
         paths[name] = str(p)
+    if survey.habitat is not None:
+        paths["habitat"] = str(survey.habitat.write(out / "habitat.tif"))
     meta = out / "simulation.json"
     meta.write_text(json.dumps(survey.summary(), indent=2, sort_keys=True))
     paths["summary"] = str(meta)

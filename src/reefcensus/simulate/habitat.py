@@ -1,0 +1,81 @@
+"""Habitat covariates for the point-process simulator: smooth random fields over the
+simulated region, and the animals' start density following them (issue 31).
+
+Each covariate is a Gaussian random field (white noise smoothed by a Gaussian of s.d.
+``habitat_scale_m``), standardised over the region (mean 0, s.d. 1: one unit is one standard
+deviation of the habitat).  Animals start with density proportional to
+``exp(Σ_c b_c z_c(x))`` (``b = habitat_effect``), so ``b_c`` is the change of the log density
+per unit of covariate ``c``; they then walk, so the density at a later time is this one
+smoothed by their movement (a few metres over a survey for lobsters).
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+
+@dataclass(frozen=True)
+class HabitatRasters:
+    """The covariates ``values`` (C, H, W) (row 0 at the top) over ``bounds`` (xmin, ymin,
+    xmax, ymax), m; cells of ``cell_m``; ``effect`` the true b."""
+
+    values: np.ndarray
+    bounds: tuple[float, float, float, float]
+    cell_m: float
+    effect: tuple[float, ...]
+
+    def start_weights(self) -> np.ndarray:
+        """(H, W): the relative start density, ``exp(b · z)``."""
+        return np.exp(np.tensordot(np.asarray(self.effect, float), self.values, axes=1))
+
+    def write(self, path: str | Path) -> Path:
+        """A GeoTIFF of the covariates (one band each, float32; no CRS: the simulator's
+        local metres, as its detections)."""
+        import rasterio
+        from rasterio.transform import from_origin
+
+        path = Path(path)
+        c, h, w = self.values.shape
+        x0, _, _, y1 = self.bounds
+        profile = {
+            "driver": "GTiff",
+            "width": w,
+            "height": h,
+            "count": c,
+            "dtype": "float32",
+            "transform": from_origin(x0, y1, self.cell_m, self.cell_m),
+            "nodata": np.nan,
+        }
+        with rasterio.open(path, "w", **profile) as ds:
+            ds.write(self.values.astype(np.float32))
+        return path
+
+
+def habitat_rasters(
+    region_x_m: float,
+    region_y_m: float,
+    effect: tuple[float, ...],
+    *,
+    seed: int,
+    scale_m: float = 8.0,
+    cell_m: float = 0.25,
+) -> HabitatRasters:
+    """One standardised smooth covariate per entry of ``effect`` over the region (seeded by
+    ``seed``, a stream of its own)."""
+    from scipy.ndimage import gaussian_filter
+
+    rng = np.random.default_rng([seed, 0x4AB17A7])
+    h, w = int(np.ceil(region_y_m / cell_m)), int(np.ceil(region_x_m / cell_m))
+    fields = []
+    for _ in effect:
+        f = gaussian_filter(rng.standard_normal((h, w)), scale_m / cell_m, mode="reflect")
+        fields.append((f - f.mean()) / f.std())
+    return HabitatRasters(
+        values=np.array(fields),
+        bounds=(0.0, 0.0, w * cell_m, h * cell_m),
+        cell_m=cell_m,
+        effect=tuple(float(b) for b in effect),
+    )
