@@ -5,8 +5,10 @@ Each covariate is a Gaussian random field (white noise smoothed by a Gaussian of
 ``habitat_scale_m``), standardised over the region (mean 0, s.d. 1: one unit is one standard
 deviation of the habitat).  Animals start with density proportional to
 ``exp(Σ_c b_c z_c(x))`` (``b = habitat_effect``), so ``b_c`` is the change of the log density
-per unit of covariate ``c``; they then walk, so the density at a later time is this one
-smoothed by their movement (a few metres over a survey for lobsters).
+per unit of covariate ``c``; they then walk keeping to the habitat (:func:`habitat_walk`, a
+Metropolis walk whose stationary density is that one), so the density follows the habitat at
+every time of the survey (a free random walk would smooth it by a few metres over a lobster
+survey).
 """
 
 from __future__ import annotations
@@ -79,3 +81,47 @@ def habitat_rasters(
         cell_m=cell_m,
         effect=tuple(float(b) for b in effect),
     )
+
+
+def habitat_walk(
+    start: np.ndarray,
+    times: np.ndarray,
+    sigma2: float,
+    rng: np.random.Generator,
+    habitat: HabitatRasters,
+    *,
+    region: tuple[float, float],
+) -> np.ndarray:
+    """Positions (n_times, n, 2) of random walkers that keep to the habitat: each step the
+    Gaussian random walk's (``N(0, sigma2 * dt * I)``, reflected at the region's borders) is
+    taken with probability ``min(1, w(new) / w(old))``, ``w = exp(b · z)`` (a Metropolis
+    walk), so a density proportional to ``w`` stays so at every time: the animals' density
+    follows the habitat throughout the survey, not only at its start."""
+    from reefcensus.simulate.pointprocess import _reflect
+
+    weights = habitat.start_weights()
+    h, w = weights.shape
+    x0, _, _, y1 = habitat.bounds
+
+    def log_w(p: np.ndarray) -> np.ndarray:
+        col = np.clip(((p[:, 0] - x0) / habitat.cell_m).astype(np.int64), 0, w - 1)
+        row = np.clip(((y1 - p[:, 1]) / habitat.cell_m).astype(np.int64), 0, h - 1)
+        return np.log(weights[row, col])
+
+    n = len(start)
+    out = np.empty((len(times), n, 2))
+    pos = np.array(start, dtype=float)
+    cur = log_w(pos)
+    prev = times[0]
+    for k, t in enumerate(times):
+        dt = t - prev
+        if dt > 0:
+            new = pos + rng.normal(0.0, np.sqrt(sigma2 * dt), size=(n, 2))
+            new[:, 0] = _reflect(new[:, 0], region[0])
+            new[:, 1] = _reflect(new[:, 1], region[1])
+            lw = log_w(new)
+            take = np.log(rng.uniform(size=n)) < lw - cur
+            pos[take], cur[take] = new[take], lw[take]
+        out[k] = pos
+        prev = t
+    return out

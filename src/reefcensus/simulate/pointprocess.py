@@ -43,7 +43,8 @@ class PointProcessConfig:
     score_true_beta: tuple[float, float] | None = None
     score_false_beta: tuple[float, float] | None = None
     #: habitat covariates (:mod:`reefcensus.simulate.habitat`): one smooth standardised
-    #: field per entry, the start density proportional to exp(Σ b_c z_c); None: no habitat
+    #: field per entry b_c, the animals' density proportional to exp(Σ b_c z_c) at the start
+    #: and, as they walk keeping to it, throughout the survey; None: no habitat
     habitat_effect: tuple[float, ...] | None = None
     habitat_scale_m: float = 8.0
     habitat_cell_m: float = 0.25
@@ -274,14 +275,28 @@ def simulate_point_process(
         start = np.column_stack([cx, cy])
     path = platform_path(cfg)
     times = path["timestamp"].to_numpy()
-    walk = random_walk(
-        start,
-        times,
-        cfg.sigma2_m2_per_s,
-        rng,
-        region=(cfg.region_x_m, cfg.region_y_m),
-        border=cfg.border,
-    )
+    if habitat is not None:  # the animals keep to their habitat as they walk
+        from reefcensus.simulate.habitat import habitat_walk
+
+        if cfg.border != "reflect":
+            raise ValueError("habitat_effect needs border = 'reflect'")
+        walk = habitat_walk(
+            start,
+            times,
+            cfg.sigma2_m2_per_s,
+            rng,
+            habitat,
+            region=(cfg.region_x_m, cfg.region_y_m),
+        )
+    else:
+        walk = random_walk(
+            start,
+            times,
+            cfg.sigma2_m2_per_s,
+            rng,
+            region=(cfg.region_x_m, cfg.region_y_m),
+            border=cfg.border,
+        )
     fx, fy = cfg.footprint_x_m / 2, cfg.footprint_y_m / 2
     records: list[tuple] = []
     for k, im in enumerate(path.itertuples(index=False)):
