@@ -21,6 +21,7 @@ from reefcensus.aggregate.bayes import Priors
 from reefcensus.aggregate.covariates import load_covariates, parse_covariate, union_mask
 from reefcensus.cli import app
 from reefcensus.errors import InputError
+from reefcensus.pipeline.report.sections.species_habitat import effect_rows
 from reefcensus.simulate.pointprocess import simulate_point_process, write_point_process
 
 runner = CliRunner()
@@ -114,6 +115,23 @@ def test_coefficient_interval_covers_the_truth(tmp_path, b, seed):
     assert effect["excludes_0"] == (b != 0.0)
     truth = sim.detections.loc[sim.detections["individual_id"] >= 0, "individual_id"].nunique()
     assert res.meta["abundance_low_95"] <= truth <= res.meta["abundance_high_95"]
+    # the report's species-habitat section says what the interval says
+    (row,) = effect_rows({"lobster": res.meta["labels"]["individual"]})
+    assert row[:2] == ["lobster", "habitat"]
+    assert row[-1] == (
+        "denser where higher" if b > 0 else "no clear effect (the interval covers 0)"
+    )
+
+
+def test_pipeline_setting_is_the_flag(tmp_path):
+    from pydantic import ValidationError
+
+    from reefcensus.pipeline.config import AggregateSection
+
+    section = AggregateSection(density_covariates=["complexity.tif:2", "cover.tif"])
+    assert section.settings_for("bayes").density_covariates == ["complexity.tif:2", "cover.tif"]
+    with pytest.raises(ValidationError, match="density_covariates is read by bayes"):
+        AggregateSection(default="dbscan", density_covariates=["cover.tif"])
 
 
 def test_cli_reports_the_habitat_effect(tmp_path):

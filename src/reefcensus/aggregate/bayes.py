@@ -44,7 +44,8 @@ import pandas as pd
 from scipy.sparse import csr_matrix
 from scipy.sparse.csgraph import min_weight_full_bipartite_matching
 
-from reefcensus.aggregate.density import habitat_inputs, no_habitat
+from reefcensus.aggregate.covariates import habitat_inputs
+from reefcensus.aggregate.density import no_habitat
 from reefcensus.aggregate.links import gated_links
 from reefcensus.aggregate.motion import RandomWalkModel
 from reefcensus.errors import InputError

@@ -202,9 +202,10 @@ def load_covariates(
     """The covariates ``specs`` (``FILE.tif[:band]``, relative to ``base``) over the image
     ``footprints`` (``xmin, ymin, xmax, ymax``, world frame), read and checked (module doc);
     ``crs``: the detections' CRS, where known (a raster in another is refused)."""
-    from reefcensus.aggregate.bayes import _footprint_arrays
-
-    _, boxes = _footprint_arrays(footprints)
+    boxes = tuple(footprints[c].to_numpy(float) for c in ("xmin", "ymin", "xmax", "ymax"))
+    good = np.all([np.isfinite(b) for b in boxes], axis=0)
+    good &= (boxes[2] > boxes[0]) & (boxes[3] > boxes[1])
+    boxes = tuple(b[good] for b in boxes)
     rasters = []
     stems = [Path(parse_covariate(s)[0]).stem for s in specs]
     for spec, stem in zip(specs, stems, strict=True):
@@ -265,3 +266,53 @@ def load_covariates(
             )
         )
     return DensityCovariates(tuple(rasters))
+
+
+#: random walkers of the effective area (as the homogeneous model's) and the images they
+#: follow (the survey's first ones)
+WALKERS = 4096
+WALKED_IMAGES = 5000
+
+
+def habitat_inputs(
+    covariates: Any,
+    det_z: np.ndarray,
+    img_t: np.ndarray,
+    boxes: tuple[np.ndarray, ...],
+    sigma2: float,
+    grid: np.ndarray,
+    seed: int,
+) -> tuple[np.ndarray, tuple[np.ndarray, ...]]:
+    """``(aeff (1, G), habitat)``: the homogeneous effective area and the sampler's habitat
+    tuple (:func:`reefcensus.aggregate.sampler.gibbs_walk`) for detections of covariates
+    ``det_z`` (n, C), from the walkers of the homogeneous model (same seed, images and
+    margin: at b = 0 the same area)."""
+    from reefcensus.aggregate import sampler
+    from reefcensus.aggregate.density import COEFFICIENT_PRIOR_SD
+
+    w = min(len(img_t), WALKED_IMAGES)
+    span = max(float(img_t[w - 1] - img_t[0]), 1.0)
+    walked = tuple(b[:w] for b in boxes)
+    acc, fx, fy, area = sampler.walker_visits(
+        img_t[:w], walked, sigma2, grid, WALKERS, seed, min(3.0 * np.sqrt(sigma2 * span), 10.0)
+    )
+    scale = len(img_t) / w
+    aeff = (area * acc.mean(axis=0) * scale)[None]
+    seen = np.isfinite(fx)  # walkers never inside a footprint weigh nothing
+    walk_z = covariates.standardised(fx[seen], fy[seen])[0]
+    walk_acc = acc[seen] * (area * scale / WALKERS)
+    n_cov = det_z.shape[1]
+    cells_all = cells_walked = np.zeros((0, n_cov))
+    if w < len(img_t):  # the habitat of the images not walked: R(b)
+        cells_all = covariates.cells(boxes, CELL_SAMPLE, seed)
+        cells_walked = covariates.cells(walked, CELL_SAMPLE, seed + 1)
+    habitat = (
+        np.ascontiguousarray(det_z, dtype=float),
+        np.ascontiguousarray(walk_z, dtype=float),
+        np.ascontiguousarray(walk_acc),
+        cells_all,
+        cells_walked,
+        np.zeros(n_cov),
+        np.array([COEFFICIENT_PRIOR_SD, 0.2]),
+    )
+    return aeff, habitat

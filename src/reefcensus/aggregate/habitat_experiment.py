@@ -64,9 +64,7 @@ def one_survey(
                         "mean_per_unit": e["coefficient_per_unit_mean"],
                         "interval_95_per_unit": e["coefficient_per_unit_95"],
                         "covers_truth": bool(
-                            e["coefficient_per_unit_95"][0]
-                            <= b
-                            <= e["coefficient_per_unit_95"][1]
+                            e["coefficient_per_unit_95"][0] <= b <= e["coefficient_per_unit_95"][1]
                         ),
                         "covers_0": not e["excludes_0"],
                     }

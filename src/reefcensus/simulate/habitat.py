@@ -97,7 +97,9 @@ def habitat_walk(
     taken with probability ``min(1, w(new) / w(old))``, ``w = exp(b · z)`` (a Metropolis
     walk), so a density proportional to ``w`` stays so at every time: the animals' density
     follows the habitat throughout the survey, not only at its start."""
-    from reefcensus.simulate.pointprocess import _reflect
+    def reflect(v: np.ndarray, hi: float) -> np.ndarray:  # as the free walk's borders
+        v = np.mod(v, 2 * hi)
+        return np.where(v > hi, 2 * hi - v, v)
 
     weights = habitat.start_weights()
     h, w = weights.shape
@@ -117,8 +119,8 @@ def habitat_walk(
         dt = t - prev
         if dt > 0:
             new = pos + rng.normal(0.0, np.sqrt(sigma2 * dt), size=(n, 2))
-            new[:, 0] = _reflect(new[:, 0], region[0])
-            new[:, 1] = _reflect(new[:, 1], region[1])
+            new[:, 0] = reflect(new[:, 0], region[0])
+            new[:, 1] = reflect(new[:, 1], region[1])
             lw = log_w(new)
             take = np.log(rng.uniform(size=n)) < lw - cur
             pos[take], cur[take] = new[take], lw[take]

@@ -98,6 +98,7 @@ def _label_summary(res, label: str, method: str, settings, derived: dict) -> dic
             "abundance_rhat",
             "abundance_ess",
             "model_check",
+            "density_covariates",  # the species-habitat effects
         )
         entry.update({k: lab[k] for k in checks if k in lab})
         if lab.get("notes"):
@@ -213,6 +214,7 @@ def aggregate_by_label(
             base=base,
             convention=convention,
             name=lambda f: f"aggregate.{f}",
+            crs=survey.crs.to_wkt(),
         )
     individuals, hyps, rejected, posteriors = [], [], [], []
     summary: dict[str, dict[str, Any]] = {}
@@ -260,12 +262,17 @@ def aggregate_by_label(
 
 
 def _inputs(ctx: Context) -> list[Path]:
-    """The verification verdicts, when the false-alarm prior is derived from them."""
-    path = ctx.config.aggregate.verdicts
+    """The verification verdicts, when the false-alarm prior is derived from them, and the
+    density's covariate rasters."""
+    from reefcensus.aggregate.covariates import parse_covariate
+
     ac = ctx.config.aggregate
+    rasters = [Path(parse_covariate(spec)[0]) for spec in ac.density_covariates]
+    files = [p if p.is_absolute() else ctx.base / p for p in dict.fromkeys(rasters)]
+    path = ac.verdicts
     if path is None or (ac.false_alarm_prior != "from-verdicts" and not ac.scores_from_verdicts):
-        return []
-    return [path if path.is_absolute() else ctx.base / path]
+        return files
+    return [path if path.is_absolute() else ctx.base / path, *files]
 
 
 def prior_text(family: str, given, derived: dict | None) -> str:
