@@ -148,7 +148,7 @@ def test_cli_reports_the_habitat_effect(tmp_path):
         "aggregate", paths["detections"], "--footprints", paths["footprints"],
         "--density-covariates", paths["habitat"], "--sweeps", 200, "--chains", 1,
     )  # fmt: skip
-    assert "habitat habitat: ln density +" in text.stdout
+    assert "habitat effect of habitat: ln density +" in text.stdout
 
 
 @pytest.fixture

@@ -379,7 +379,7 @@ def _habitat_line(h: dict) -> str:
     iv = h["coefficient_per_sd_95"]
     within = f" (95 % {iv[0]:+.2f} to {iv[1]:+.2f})" if iv is not None else " (no interval)"
     return (
-        f"  habitat {h['name']}: ln density {h['coefficient_per_sd_mean']:+.2f} per s.d. "
+        f"  habitat effect of {h['name']}: ln density {h['coefficient_per_sd_mean']:+.2f} per s.d. "
         f"({h['covariate_sd']:.3g}){within}, density x{h['density_factor_per_sd']:.2f} per "
         f"s.d.; {h['coefficient_per_unit_mean']:+.3g} per unit"
         + ("" if iv is None else "" if h["excludes_0"] else "; the interval covers 0")

@@ -253,6 +253,14 @@ def simulate_detections(
     preset: Annotated[str, typer.Option(help="table5.1, fig5.12 or lobster")] = "lobster",
     seed: Annotated[int, typer.Option(help="random seed")] = 0,
     output: Annotated[Path, Output(help="output folder")] = Path("simulated-detections"),
+    habitat_effect: Annotated[
+        str | None,
+        typer.Option(
+            help="the animals keep to habitat covariates: b per covariate, comma-separated "
+            "(ln density per unit of each smooth standardised covariate, written as "
+            "habitat.tif, one band each); e.g. 1.0 or 1.0,-0.5"
+        ),
+    ] = None,
     as_json: JsonFlag = False,
 ) -> None:
     """Point-process survey (thesis 5.6): detections with truth, tracks and footprints."""
@@ -264,7 +272,15 @@ def simulate_detections(
 
     if preset not in PRESETS:
         raise ReefcensusError(f"unknown preset {preset!r}; choose one of {sorted(PRESETS)}")
-    sim = simulate_point_process(preset, seed=seed)
+    overrides = {}
+    if habitat_effect is not None:
+        try:
+            overrides["habitat_effect"] = tuple(float(v) for v in habitat_effect.split(","))
+        except ValueError:
+            raise ReefcensusError(
+                f"--habitat-effect: expected numbers 'B[,B...]', got {habitat_effect!r}"
+            ) from None
+    sim = simulate_point_process(preset, seed=seed, **overrides)
     paths = write_point_process(sim, output)
     summary = sim.summary()
     result = {
