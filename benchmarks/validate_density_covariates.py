@@ -22,13 +22,18 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--seeds", type=int, default=20)
     parser.add_argument("--out", type=Path, default=Path("bench-results"))
+    parser.add_argument(
+        "--effects", default="0,0.5,1", help="the habitat effects, comma-separated (one each)"
+    )
     args = parser.parse_args()
+    effects = tuple((float(v),) for v in args.effects.split(","))
     t0 = time.perf_counter()
-    out = habitat_validation(seeds=tuple(range(3100, 3100 + args.seeds)))
+    out = habitat_validation(effects, seeds=tuple(range(3100, 3100 + args.seeds)))
     out["name"] = "density_covariates_validation"
     out["seconds"] = round(time.perf_counter() - t0, 1)
     args.out.mkdir(parents=True, exist_ok=True)
-    path = args.out / "density_covariates_validation.json"
+    tail = "" if args.effects == "0,0.5,1" else "_" + args.effects.replace(",", "_")
+    path = args.out / f"density_covariates_validation{tail}.json"
     path.write_text(json.dumps(out, indent=2))
     for key, row in out.items():
         if isinstance(row, dict) and "coefficients" in row:
