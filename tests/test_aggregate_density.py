@@ -227,3 +227,24 @@ def test_covariates_need_the_density_learnt(survey, tmp_path):
     one_error_line(
         _cli_error(paths, "--density-covariates", tif, "--no-learn-density"), "--learn-density"
     )
+
+
+def test_no_posterior_takes_the_coefficients_its_pilot_learnt(tmp_path):
+    sim = simulate_point_process(
+        "lobster", seed=4, region_x_m=12.0, region_y_m=12.0, habitat_effect=(1.0,)
+    )
+    paths = write_point_process(sim, tmp_path)
+    covariates = load_covariates([paths["habitat"]], sim.footprints)
+    res = aggregate(
+        sim.detections,
+        "bayes",
+        footprints=sim.footprints,
+        priors=Priors(density_covariates=covariates),
+        sweeps=100,
+        posterior=False,
+    )
+    lab = res.meta["labels"]["individual"]
+    (effect,) = lab["density_covariates"]
+    assert effect["coefficient_per_sd_95"] is None and not effect["excludes_0"]
+    assert np.isfinite(effect["coefficient_per_sd_mean"])
+    assert res.meta["abundance_mean"] == res.meta["abundance_map"] == len(res.individuals)
