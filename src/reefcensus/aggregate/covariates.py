@@ -302,9 +302,11 @@ def habitat_inputs(
     walk_z = covariates.standardised(fx[seen], fy[seen])[0]
     walk_acc = acc[seen] * (area * scale / WALKERS)
     n_cov = det_z.shape[1]
-    cells_all = cells_walked = np.zeros((0, n_cov))
-    if w < len(img_t):  # the habitat of the images not walked: R(b)
-        cells_all = covariates.cells(boxes, CELL_SAMPLE, seed)
+    # the footprints' habitat: M(b), the mean of e^{b z} (the density prior's), and where
+    # the walkers followed only the first images, R(b) (the habitat of the others)
+    cells_all = covariates.cells(boxes, CELL_SAMPLE, seed)
+    cells_walked = np.zeros((0, n_cov))
+    if w < len(img_t):
         cells_walked = covariates.cells(walked, CELL_SAMPLE, seed + 1)
     habitat = (
         np.ascontiguousarray(det_z, dtype=float),

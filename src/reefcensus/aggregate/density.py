@@ -21,9 +21,11 @@ is the homogeneous model's ``ρ0 A_eff(P_D)`` exactly.
 
 The sampler's update of ``b`` (:func:`habitat_step`, called by the chain once a sweep) is
 Metropolis on each coefficient with ``ρ0`` integrated out (its Gamma prior is conjugate:
-``p(b | ·) ∝ e^{b·Σz} (rate + A_eff(b, P_D))^{-(shape + K)} N(b; 0, sd²)``), followed by the
-chain's exact Gamma draw of ``ρ0`` given ``b``: a collapsed (blocked) update, so ``b`` is not
-held back by its correlation with ``ρ0``.
+``p(b | ·) ∝ e^{b·Σz} M^{-K} (rate + A_eff(b, P_D) / M)^{-(shape + K)} N(b; 0, sd²)``, the
+density's Gamma prior placed on the survey's mean density ``ρ̄ = ρ0 M(b)``, ``M(b)`` the mean
+of ``e^{b z}`` over the footprints' cells, as the homogeneous model's is on its one density),
+followed by the chain's exact Gamma draw of ``ρ̄`` given ``b`` (``ρ0 = ρ̄ / M``): a collapsed
+(blocked) update, so ``b`` is not held back by its correlation with ``ρ0``.
 """
 
 from __future__ import annotations
@@ -58,6 +60,8 @@ def no_habitat(n: int, grid_size: int) -> tuple[np.ndarray, ...]:
 def _log_mean_exp(cells, beta):
     """ln of the mean of ``e^{b·z}`` over ``cells`` (K, C)."""
     K, C = cells.shape
+    if K == 0:
+        return 0.0
     vals = np.empty(K)
     top = -1e300
     for k in range(K):
@@ -80,7 +84,7 @@ def habitat_area(out, habitat, beta):
     W, C = walk_z.shape
     G = walk_acc.shape[1]
     log_r = 0.0
-    if cells_all.shape[0] > 0 and cells_walked.shape[0] > 0:
+    if cells_walked.shape[0] > 0:
         log_r = _log_mean_exp(cells_all, beta) - _log_mean_exp(cells_walked, beta)
     for g in range(G):
         out[g] = 0.0
@@ -94,9 +98,19 @@ def habitat_area(out, habitat, beta):
 
 
 @nb.njit(cache=True)
+def log_mean_density_factor(habitat, beta):
+    """ln M(b), M(b) the mean of ``e^{b·z}`` over the footprints' cells: the survey's mean
+    density is ``ρ M(b)``, on which the density's prior is placed."""
+    return _log_mean_exp(habitat[3], beta)
+
+
+@nb.njit(cache=True)
 def _collapsed(beta, sum_z, k_now, rho_shape, rho_rate, gi, habitat, work, prior_sd):
+    # the Gamma prior is the mean density's, ρ̄ = ρ M(b): integrated out,
+    # M^-K (rate + A(b) / M)^-(shape + K)
     habitat_area(work, habitat, beta)
-    lp = -(rho_shape + k_now) * log(rho_rate + work[gi])
+    log_m = log_mean_density_factor(habitat, beta)
+    lp = -k_now * log_m - (rho_shape + k_now) * log(rho_rate + work[gi] / exp(log_m))
     for c in range(beta.shape[0]):
         lp += beta[c] * sum_z[c] - 0.5 * (beta[c] / prior_sd) ** 2
     return lp

@@ -25,7 +25,12 @@ from math import erf, exp, log, sqrt
 import numba as nb
 import numpy as np
 
-from reefcensus.aggregate.density import habitat_area, habitat_birth, habitat_step
+from reefcensus.aggregate.density import (
+    habitat_area,
+    habitat_birth,
+    habitat_step,
+    log_mean_density_factor,
+)
 
 _SQRT2 = sqrt(2.0)
 
@@ -964,7 +969,8 @@ def _chain(
             )  # fmt: skip
             habitat_birth(hab_lin, habitat, beta)
             habitat_area(hab_aeff, habitat, beta)
-            rho = np.random.gamma(rho_shape + k_now, 1.0 / (rho_rate + hab_aeff[gi]))
+            m_b = exp(log_mean_density_factor(habitat, beta))  # the prior is ρ M(b)'s
+            rho = np.random.gamma(rho_shape + k_now, 1.0 / (rho_rate + hab_aeff[gi] / m_b)) / m_b
             rho = max(rho, 1e-12)
         elif learn_rho:
             k_now = 0
