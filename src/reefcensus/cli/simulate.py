@@ -272,7 +272,7 @@ def simulate_detections(
 
     if preset not in PRESETS:
         raise ReefcensusError(f"unknown preset {preset!r}; choose one of {sorted(PRESETS)}")
-    overrides = {}
+    overrides: dict[str, Any] = {}
     if habitat_effect is not None:
         try:
             overrides["habitat_effect"] = tuple(float(v) for v in habitat_effect.split(","))
