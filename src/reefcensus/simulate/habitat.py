@@ -97,6 +97,7 @@ def habitat_walk(
     taken with probability ``min(1, w(new) / w(old))``, ``w = exp(b · z)`` (a Metropolis
     walk), so a density proportional to ``w`` stays so at every time: the animals' density
     follows the habitat throughout the survey, not only at its start."""
+
     def reflect(v: np.ndarray, hi: float) -> np.ndarray:  # as the free walk's borders
         v = np.mod(v, 2 * hi)
         return np.where(v > hi, 2 * hi - v, v)
