@@ -18,6 +18,7 @@ from reefcensus.aggregate.bayes import (
     map_sparse,
     map_with_count,
 )
+from reefcensus.aggregate.density import no_habitat
 from reefcensus.aggregate.exact import map_with_false_alarms
 from reefcensus.errors import ReefcensusError
 from reefcensus.simulate.pointprocess import simulate_point_process
@@ -685,7 +686,7 @@ def test_sampler_matches_brute_force_with_the_walk_learnt():
         w["between"][None], P_DETECT_GRID, 30.0, 2.0, 2.0, 1.5, 10.0, -1, -1.0, succ,
         succ.copy(), succ.copy(), np.zeros(n, dtype=bool), 25, 0.1, 60_000, 2000, 4,
         np.zeros((1, 0)), 1.0, 1.0, 1.0, np.zeros(1), 0, 0, walk, np.array([True, True]),
-        dt, r2, const, np.full(len(SRC), 1.0),
+        dt, r2, const, np.full(len(SRC), 1.0), no_habitat(n, len(P_DETECT_GRID)),
     )  # fmt: skip
     k, s2, loc = res[0], res[6], res[7]
     np.testing.assert_allclose(np.bincount(k, minlength=6)[:6] / len(k), pmf, atol=0.015)
