@@ -98,6 +98,23 @@ def habitat_area(out, habitat, beta):
 
 
 @nb.njit(cache=True)
+def _area_at(habitat, beta, gi):
+    """:func:`habitat_area` at the one P_D grid index ``gi`` (the same sum)."""
+    walk_z, walk_acc, cells_all, cells_walked = habitat[1], habitat[2], habitat[3], habitat[4]
+    W, C = walk_z.shape
+    log_r = 0.0
+    if cells_walked.shape[0] > 0:
+        log_r = _log_mean_exp(cells_all, beta) - _log_mean_exp(cells_walked, beta)
+    out = 0.0
+    for w in range(W):
+        s = 0.0
+        for c in range(C):
+            s += beta[c] * walk_z[w, c]
+        out += exp(s + log_r) * walk_acc[w, gi]
+    return out
+
+
+@nb.njit(cache=True)
 def log_mean_density_factor(habitat, beta):
     """ln M(b), M(b) the mean of ``e^{b·z}`` over the footprints' cells: the survey's mean
     density is ``ρ M(b)``, on which the density's prior is placed."""
@@ -108,9 +125,9 @@ def log_mean_density_factor(habitat, beta):
 def _collapsed(beta, sum_z, k_now, rho_shape, rho_rate, gi, habitat, work, prior_sd):
     # the Gamma prior is the mean density's, ρ̄ = ρ M(b): integrated out,
     # M^-K (rate + A(b) / M)^-(shape + K)
-    habitat_area(work, habitat, beta)
+    area = _area_at(habitat, beta, gi)
     log_m = log_mean_density_factor(habitat, beta)
-    lp = -k_now * log_m - (rho_shape + k_now) * log(rho_rate + work[gi] / exp(log_m))
+    lp = -k_now * log_m - (rho_shape + k_now) * log(rho_rate + area / exp(log_m))
     for c in range(beta.shape[0]):
         lp += beta[c] * sum_z[c] - 0.5 * (beta[c] / prior_sd) ** 2
     return lp
