@@ -90,6 +90,12 @@ def _no_score_note(gap: dict[str, Any], label: str, flag: str) -> str:
     )
 
 
+def _covariates_note(covariates) -> str:
+    return "density covariates (standardised over the footprints): " + "; ".join(
+        f"{r.name} mean {r.mean:.3g}, s.d. {r.sd:.3g}" for r in covariates.rasters
+    )
+
+
 def _p_detect_from_stationary(
     settings: BayesSettings,
     evidence: list[pd.DataFrame],
@@ -150,6 +156,7 @@ def priors_from_settings(
     base: Path | None = None,
     convention: str = "zyx-body",
     name: Callable[[str], str] = str,
+    crs: str | None = None,
 ) -> DerivedPriors:
     """The bayes priors of ``settings`` for the labels of ``localised``.
 
@@ -164,7 +171,10 @@ def priors_from_settings(
     option), a ``warning:`` note and ``score_model = {"dropped": why, ...}`` in its record.
     ``verdicts`` relative to ``base``;
     ``names``: the input files, ``name``: how a setting is called where it was given
-    (``"aggregate.verdicts"``, ``"--verdicts"``), both for the errors."""
+    (``"aggregate.verdicts"``, ``"--verdicts"``), both for the errors.
+    ``density_covariates``: the rasters read and checked over ``footprints``
+    (:func:`~reefcensus.aggregate.covariates.load_covariates`, relative to ``base``; ``crs``
+    the detections' CRS where known), in every label's priors."""
     from reefcensus.aggregate.evidence import (
         false_alarm_prior_from_annotations,
         score_models_from_annotations,
@@ -196,6 +206,18 @@ def priors_from_settings(
         learn_sigma2=_learnt(settings, "learn_sigma2", "sigma2_m2_per_s"),
         learn_localisation=_learnt(settings, "learn_localisation", "localisation_sd_m"),
     )
+    if settings.density_covariates:
+        from reefcensus.aggregate.covariates import load_covariates
+
+        covariates = load_covariates(
+            list(settings.density_covariates),
+            footprints,
+            crs=crs,
+            base=base,
+            field=name("density_covariates"),
+        )
+        base_priors = replace(base_priors, density_covariates=covariates)
+        out.notes.append(_covariates_note(covariates))
     out.priors = base_priors
     verdicts = settings.verdicts
     if verdicts is not None and not verdicts.is_absolute() and base is not None:
