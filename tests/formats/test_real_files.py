@@ -191,8 +191,11 @@ def test_every_corpus_file_has_facts_and_a_source():
     files = sorted(
         p.relative_to(REAL).as_posix()
         for p in REAL.rglob("*")
-        if p.is_file() and p.name != "SOURCES.md"
+        if p.is_file() and p.name != "SOURCES.md" and p.relative_to(REAL).parts[0] != "aquarium"
     )
+    # the aquarium photographs are one data set, read as a whole (its facts are checked in
+    # tests/formats/test_formats_yolo_aquarium.py, its source is a section of SOURCES.md)
+    assert "`aquarium/`" in (REAL / "SOURCES.md").read_text()
     assert len(files) >= 54
     assert sorted(FACTS | REFUSED) == files
     sources = (REAL / "SOURCES.md").read_text()
@@ -201,7 +204,10 @@ def test_every_corpus_file_has_facts_and_a_source():
     # small enough to ship: 1.1 MB of software-written files, the 2.4 MB and 2.4 MB COLMAP
     # models, the 0.7 MB COLMAP point cloud, the Metashape exports and the 1.8 MB habtools
     # DEM and mesh; no file over 2 MB
-    assert sum(p.stat().st_size for p in REAL.rglob("*") if p.is_file()) < 12_000_000
+    assert sum((REAL / name).stat().st_size for name in files) < 12_000_000
+    # and the aquarium subset under the 20 MB issue 27 allows a real-imagery benchmark
+    aquarium = [p for p in (REAL / "aquarium").rglob("*") if p.is_file()]
+    assert sum(p.stat().st_size for p in aquarium) < 20_000_000
     assert max(p.stat().st_size for p in REAL.rglob("*") if p.is_file()) < 2_000_000
 
 

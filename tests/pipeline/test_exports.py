@@ -282,10 +282,13 @@ def test_geopackages_are_version_1_2_and_tracks_cover_multi_detection_individual
             assert db.execute("pragma application_id").fetchone()[0] == 0x47504B47  # "GPKG"
     ind = pyogrio.read_dataframe(run / "individuals.gpkg", layer="individuals")
     tracks = pyogrio.read_dataframe(run / "individuals.gpkg", layer="tracks")
-    # as the README says: a track for every individual seen at least twice, none otherwise
+    # as the README says: a track for every individual of a mobile label seen at least twice,
+    # none otherwise (urchins are counted as stationary in this run: one place, not a path)
+    mobile = ind["label"] != "urchin"
     assert sorted(tracks["individual_id"]) == sorted(
-        ind.loc[ind["n_detections"] >= 2, "individual_id"]
+        ind.loc[mobile & (ind["n_detections"] >= 2), "individual_id"]
     )
+    assert (ind.loc[~mobile, "n_detections"] >= 2).any(), "no urchin to leave out"
     assert (ind["n_detections"] == 1).any() and len(tracks) > 0
 
 

@@ -446,8 +446,6 @@ def _findings(d: Path, out: Path) -> list[tuple[str, str]]:
         if not errors:
             cfg, base = load_pipeline_config(d / "pipeline.toml")
             found += check_config(cfg, survey, base=base or d)
-            if cfg.detections.path is not None and not cfg.detections.path.is_file():
-                raise InputError(cfg.detections.path, "file not found", field="detections.path")
     except InputError as e:
         return [("error", str(e))]
     return [(f.level, f"{f.check} {f.field}: {f.message}") for f in found]
@@ -467,3 +465,35 @@ def test_each_mistake_is_named(mistake, survey_dir):
     kind = [text for level, text in found if level == mistake.level]
     assert kind, found
     assert any(all(s in text for s in mistake.says) for text in kind), (mistake.says, found)
+
+
+#: warnings of the settings' checks: ``info`` reads no pipeline.toml, and a run would go on to
+#: the stages, so their warning is checked through the API above only
+SETTINGS_WARNINGS = {"a label the detections do not have", "grid_m larger than the survey"}
+
+
+@pytest.mark.parametrize("mistake", MISTAKES, ids=[m.name for m in MISTAKES])
+def test_each_mistake_from_the_command_line(mistake, survey_dir):
+    """As a user meets it: an error is one ``error:`` line from ``reefcensus run`` with exit
+    code 2, no traceback and no run folder made; a survey warning is a ``warning:`` line from
+    ``reefcensus info`` with exit code 0."""
+    if mistake.level == "warning" and mistake.name in SETTINGS_WARNINGS:
+        pytest.skip("a settings warning: checked through the API (a run would go on)")
+    from typer.testing import CliRunner
+
+    from conftest import one_error_line
+    from reefcensus.cli import app
+
+    mistake.make(survey_dir)
+    out = mistake.out(survey_dir) if mistake.out else survey_dir.parent / "out"
+    existed = out.exists()
+    if mistake.level == "error":
+        args = ["run", str(survey_dir / "survey.toml"), "-o", str(out)]
+        args += ["--config", str(survey_dir / "pipeline.toml")]
+        one_error_line(CliRunner().invoke(app, args))
+        assert existed or not out.exists(), "a run folder was made before the error"
+    else:
+        result = CliRunner().invoke(app, ["info", str(survey_dir / "survey.toml")])
+        assert result.exit_code == 0, result.output
+        assert "Traceback" not in result.output
+        assert any(ln.startswith("warning: ") for ln in result.output.splitlines()), result.output

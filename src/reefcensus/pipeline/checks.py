@@ -36,7 +36,8 @@ def check_config(
     """Every check of the settings against the survey and the labels the detections will
     carry (the detector's, or the detections file's; read from ``state``'s
     :data:`LABELS_CACHE` when the input's content is the one they were found in)."""
-    found = check_sizes(cfg, survey)
+    found = check_inputs(cfg, base)
+    found += check_sizes(cfg, survey)
     found += check_sigma2(cfg)
     found += check_aggregate_units(cfg, survey)
     labels, source = detection_labels(cfg, base, state=state)
@@ -44,6 +45,19 @@ def check_config(
         detector = cfg.detections.checkpoint is not None and cfg.detections.path is None
         found += check_labels(cfg, labels, source, detector=detector)
     return found
+
+
+def check_inputs(cfg: PipelineConfig, base: Path) -> list[Finding]:
+    """The detections file the settings name exists (found at second zero, not when the
+    detections stage opens it after the survey's checks)."""
+    path = cfg.detections.path
+    if path is None:
+        return []
+    full = path if path.is_absolute() else base / path
+    if full.is_file():
+        return []
+    what = "a folder, not a file" if full.is_dir() else "file not found"
+    return [Finding("error", "inputs", f"{full}: {what}", "detections.path")]
 
 
 def labels_input(cfg: PipelineConfig, base: Path) -> tuple[Path, str] | None:
