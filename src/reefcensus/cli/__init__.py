@@ -7,7 +7,7 @@ from __future__ import annotations
 
 # isort: off
 # each module registers its commands on ``app``, in this order (the order of ``--help``)
-from reefcensus.cli import survey, localise, aggregate, analyse, run, simulate  # noqa: F401
+from reefcensus.cli import survey, localise, aggregate, analyse, sdm, run, simulate  # noqa: F401
 from reefcensus.cli import annotate, detect, segment  # noqa: F401
 from reefcensus.cli import catalogue  # noqa: F401
 

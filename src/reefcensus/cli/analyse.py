@@ -1,9 +1,9 @@
-"""``reefcensus complexity | complexity-raster | sdm | quadrats | density | stats |
-presence-vs-random``: the analyses on localised individuals, rasters and meshes."""
+"""``reefcensus complexity | complexity-raster | quadrats | density | stats |
+presence-vs-random``: the analyses on localised individuals, rasters and meshes (``sdm``:
+:mod:`reefcensus.cli.sdm`)."""
 
 from __future__ import annotations
 
-import json
 import warnings
 from pathlib import Path
 from typing import Annotated, Any
@@ -282,120 +282,6 @@ def complexity_raster(
             f"from ({transform.c:.6f}, {transform.f:.6f})); {used}",
             *(f"  {b['size_m']:g} m: mean {b['mean']:.4f}" for b in stats),
         ],
-    )
-
-
-@app.command()
-def sdm(
-    presences: Annotated[
-        Path | None,
-        typer.Option(help="points with x, y (.csv, .gpkg, .parquet): detections or individuals"),
-    ] = None,
-    covariates: Annotated[
-        str | None,
-        typer.Option(
-            help="covariate GeoTIFFs on one grid, comma separated (e.g. a complexity-raster stack)"
-        ),
-    ] = None,
-    sample: Annotated[str | None, typer.Option(help="run on elapid's sample: bradypus")] = None,
-    label: Annotated[str | None, typer.Option(help="keep only points with this label")] = None,
-    min_distance: Annotated[
-        float, typer.Option(help="pseudo-absence: min distance to a presence, m")
-    ] = 1.0,
-    max_distance: Annotated[
-        float, typer.Option(help="pseudo-absence: max distance to the nearest presence, m")
-    ] = 3.0,
-    truth_raster: Annotated[
-        Path | None, typer.Option(help="true intensity (simulated surveys): report the oracle AUC")
-    ] = None,
-    seed: Annotated[int, typer.Option(help="random seed")] = 0,
-    output: Annotated[Path | None, Output(help="output folder")] = None,
-    as_json: JsonFlag = False,
-) -> None:
-    """MaxEnt species distribution model: cross-validated AUC, point-biserial correlation,
-    covariate importance and a prediction map (thesis 6.2.2)."""
-    import pandas as pd
-    from sklearn.metrics import roc_auc_score
-
-    from reefcensus.analyse.sdm import fit_sdm, predict_raster, pseudo_absences, sample_rasters
-
-    extra: dict[str, Any] = {}
-    with _about():
-        if sample is not None:
-            if sample != "bradypus":
-                raise ReefcensusError(f"unknown sample {sample!r}; elapid ships 'bradypus'")
-            import elapid
-
-            x, y = elapid.load_sample_data("bradypus")
-            result = fit_sdm(x.astype(float), y, seed=seed)
-        else:
-            if presences is None or covariates is None:
-                raise ReefcensusError("give --presences and --covariates (or --sample)")
-            pts = _read_table(presences)
-            if "status" in pts:
-                pts = pts[pts["status"] == "hit"]
-            if label is not None and "label" in pts:
-                pts = pts[pts["label"] == label]
-            p_xy = pts[["x", "y"]].to_numpy(float)
-            p_xy = p_xy[np.isfinite(p_xy).all(axis=1)]
-            if len(p_xy) < 10:
-                raise ReefcensusError(f"{presences}: {len(p_xy)} presences; need at least 10")
-            paths = [c.strip() for c in covariates.split(",")]
-
-            def inside(xx, yy):
-                vals = sample_rasters(paths, xx, yy)
-                return vals.notna().all(axis=1).to_numpy()
-
-            a_xy = pseudo_absences(
-                p_xy,
-                min_distance_m=min_distance,
-                max_distance_m=max_distance,
-                inside=inside,
-                rng=np.random.default_rng(seed),
-            )
-            xy = np.concatenate([p_xy, a_xy])
-            labels = np.r_[np.ones(len(p_xy)), np.zeros(len(a_xy))]
-            cov = sample_rasters(paths, xy[:, 0], xy[:, 1])
-            result = fit_sdm(cov, labels, seed=seed)
-            if truth_raster is not None:
-                truth = sample_rasters([str(truth_raster)], xy[:, 0], xy[:, 1]).iloc[:, 0]
-                ok = truth.notna().to_numpy()
-                extra["oracle_auc"] = float(roc_auc_score(labels[ok], truth[ok]))
-            if output is not None:
-                output.mkdir(parents=True, exist_ok=True)
-                pd.DataFrame({"x": xy[:, 0], "y": xy[:, 1], "presence": labels}).join(cov).to_csv(
-                    output / "sdm_points.csv", index=False
-                )
-                tif = predict_raster(
-                    result.model, paths, list(cov.columns), str(output / "sdm_prediction.tif")
-                )
-                extra["prediction"] = tif
-                from reefcensus.report.figures import plot_raster
-
-                extra["map"] = str(
-                    plot_raster(
-                        Path(tif),
-                        output / "sdm_map.png",
-                        "habitat suitability (MaxEnt)",
-                        "suitability (cloglog)",
-                        p_xy,
-                    )
-                )
-    out = {**result.summary(), **extra}
-    if output is not None:
-        output.mkdir(parents=True, exist_ok=True)
-        (output / "sdm.json").write_text(json.dumps(out, indent=2, default=float))
-    _emit(
-        out,
-        as_json,
-        [
-            f"MaxEnt: AUC {out['auc_mean']:.3f} +/- {out['auc_sd']:.3f} (5-fold), point-biserial "
-            f"r {out['correlation']:.3f}, {out['n_presence']} presences, "
-            f"{out['n_absence']} absences"
-        ]
-        + (
-            [f"oracle AUC (true intensity): {out['oracle_auc']:.3f}"] if "oracle_auc" in out else []
-        ),
     )
 
 

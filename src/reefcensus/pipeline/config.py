@@ -2,8 +2,9 @@
 pydantic when the file is read, before the first stage runs.
 
 This module sits at the bottom of the pipeline: it imports only pydantic,
-:mod:`reefcensus.tomlconfig` and the aggregation methods' settings
-(:mod:`reefcensus.aggregate.settings`, pydantic alone), so the stages, the runner, the
+:mod:`reefcensus.tomlconfig` and the settings models of the aggregation methods and the
+habitat models (:mod:`reefcensus.aggregate.settings`, :mod:`reefcensus.analyse.sdm_settings`,
+pydantic alone), so the stages, the runner, the
 report and the command line all read one typed model (see ``docs/architecture.md``).
 """
 
@@ -28,6 +29,7 @@ from reefcensus.aggregate.settings import (
     given,
     readers,
 )
+from reefcensus.analyse.sdm_settings import SDMSettings
 from reefcensus.tomlconfig import load_toml
 
 
@@ -136,13 +138,8 @@ class ComplexitySection(_Section):
     L0_m: float | None = Field(default=None, gt=0)
 
 
-class SDMSection(_Section):
-    label: str | None = None
-    min_distance_m: float = Field(default=1.0, ge=0)
-    max_distance_m: float = Field(default=3.0, gt=0)
-    #: draws over which individuals are real (each kept with its p_real): the PPM's
-    #: intervals and MaxEnt's spread carry the counting uncertainty; 0: the weighted fits only
-    draws: int = Field(default=50, ge=0)
+#: ``[sdm]``: the habitat models' settings, as ``reefcensus sdm`` reads them
+SDMSection = SDMSettings
 
 
 class SegmentSection(_Section):
