@@ -407,7 +407,7 @@ def test_darwin_core_archive_of_the_catalogue_reads_back_with_every_occurrence(
 ):
     DwCAReader = pytest.importorskip("dwca.read").DwCAReader
     from reefcensus.catalogue.darwin_core import export_darwin_core
-    from reefcensus.report.darwin_core import OBIS_REQUIRED
+    from reefcensus.report.darwin_core import EMOF, OBIS_REQUIRED
 
     DWC = "http://rs.tdwg.org/dwc/terms/"
     url, added = filled
@@ -419,7 +419,8 @@ def test_darwin_core_archive_of_the_catalogue_reads_back_with_every_occurrence(
         assert arch.descriptor.core.type == DWC + "Event"
         events = list(arch)
         assert arch.metadata is not None
-        occ = {e.id: [o.data for o in e.extensions] for e in events}
+        occ = {e.id: [o.data for o in e.extensions if o.rowtype != EMOF] for e in events}
+        mof = [o.data for e in events for o in e.extensions if o.rowtype == EMOF]
         data = {e.id: e.data for e in events}
     assert len(events) == 3 and sum(len(v) for v in occ.values()) == n_ind
     sites = sorted(d[DWC + "locality"] for d in data.values())
@@ -439,6 +440,12 @@ def test_darwin_core_archive_of_the_catalogue_reads_back_with_every_occurrence(
             assert footprint.buffer(1e-5).contains(p)
     ids = [r[DWC + "occurrenceID"] for rows in occ.values() for r in rows]
     assert len(set(ids)) == len(ids)
+    # the sized individuals' eMoF rows (schema 2), as the run folders have their sizes
+    sizes = [pd.read_parquet(r["dir"] / "individuals.parquet")["size_m"] for r in runs]
+    sized = sorted(round(float(v), 4) for s in sizes for v in s if np.isfinite(v))
+    assert result["measurements"] == len(mof) == len(sized) > 0
+    assert sorted(float(m[DWC + "measurementValue"]) for m in mof) == sized
+    assert {m[DWC + "occurrenceID"] for m in mof} <= set(ids)
 
 
 def test_stats_outputs_and_the_report_show_each_site_over_the_years(filled, tmp_path):

@@ -1,7 +1,9 @@
 """A Darwin Core Archive of a whole catalogue (for OBIS and GBIF): one event per survey in
 the event core (site as ``locality``, ``year``, date range, footprint in WGS84, sampling
 protocol and effort in images and area) and one occurrence per individual in the extension,
-with :mod:`reefcensus.report.darwin_core` (the tables and the archive a single run exports).
+and, for the individuals with a size, one row each in the extended measurement-or-fact
+extension, with :mod:`reefcensus.report.darwin_core` (the tables and the archive a single
+run exports).
 
 ``eventID`` is ``<site>:<date>:<first 12 characters of the run's fingerprint>``: unique per
 survey and the same for the same run however often it is added or exported;
@@ -51,14 +53,8 @@ def export_darwin_core(
 
     ``taxa`` (``label -> {scientificName, scientificNameID}``) adds to, and overrides, the
     ``[export.taxa]`` each run recorded in its config; every label needs one (OBIS needs a
-    WoRMS name and LSID).  Returns ``{"path", "events", "occurrences"}``."""
-    from reefcensus.report.darwin_core import (
-        coordinate_uncertainty,
-        event_table,
-        occurrence_table,
-        taxon_table,
-        write_darwin_core_archive,
-    )
+    WoRMS name and LSID).  Returns ``{"path", "events", "occurrences", "measurements"}``."""
+    from reefcensus.report.darwin_core import write_darwin_core_archive
 
     records = catalogue.survey_records()
     if not records:
@@ -66,7 +62,7 @@ def export_darwin_core(
     individuals = catalogue.table("individuals")
     detections = catalogue.table("detections")
     to_wgs84 = transformer(catalogue.crs, WGS84)
-    events, occurrences = [], []
+    events, occurrences, measurements = [], [], []
     for rec in records:
         sid = rec["survey_id"]
         if rec["t_first"] is None or pd.isna(rec["t_first"]):
@@ -74,53 +70,19 @@ def export_darwin_core(
                 f"catalogue {catalogue.url}: survey {sid} has no image times, so no eventDate"
             )
         eid = event_id(rec["site"], rec["date"], rec["fingerprint"])
-        crs = CRS.from_user_input(rec["crs"])
-        recorded = dict(rec["config"].get("export", {}).get("taxa", {}))
-        table = taxon_table({**recorded, **dict(taxa or {})})
-        outline = shapely.transform(
-            rec["geometry"], lambda xy: np.column_stack(to_wgs84.transform(xy[:, 0], xy[:, 1]))
-        )
-        centre = outline.centroid
-        depth = (rec["depth_min_m"], rec["depth_max_m"])
-        ev = event_table(
-            survey_id=eid,
-            t_first=float(rec["t_first"]),
-            t_last=float(rec["t_last"]),
-            footprint_wkt=shapely.to_wkt(outline, rounding_precision=7),
-            centre_lonlat=(centre.x, centre.y),
-            n_images=int(rec["n_images"]),
-            area_m2=float(rec["area_m2"]),
-            protocol=protocol
-            or rec["config"].get("export", {}).get("sampling_protocol")
-            or DEFAULT_PROTOCOL,
-            depth_range_m=None if depth[0] is None or pd.isna(depth[0]) else depth,
-        )
-        ev.insert(1, "locality", rec["site"])
-        ev.insert(2, "year", int(rec["year"]))
-        events.append(ev)
+        events.append(_event(rec, eid, to_wgs84, protocol))
         ind = pd.DataFrame(individuals[individuals["survey_id"] == sid].drop(columns="geometry"))
         if ind.empty:
             continue
-        ind["detection_ids"] = [json.loads(v) for v in ind["detection_ids"]]
         det = detections[detections["survey_id"] == sid]
-        loc = pd.DataFrame(det[["detection_id", "x", "y"]]).dropna()
-        verification = rec["config"].get("export", {}).get("verification", "unverified")
-        occurrences.append(
-            occurrence_table(
-                ind,
-                crs,
-                survey_id=eid,
-                taxa=table,
-                uncertainty_m=coordinate_uncertainty(
-                    ind, loc, navigation_accuracy_m=navigation_accuracy_m
-                ),
-                verification=verification,
-            )
-        )
+        occ, mof = _occurrences(rec, eid, ind, det, taxa, navigation_accuracy_m)
+        occurrences.append(occ)
+        measurements += [mof] if len(mof) else []
     ev_all = pd.concat(events, ignore_index=True)
-    occ_all = pd.concat(occurrences, ignore_index=True) if occurrences else None
-    if occ_all is None:
+    if not occurrences:
         raise CatalogueError(f"catalogue {catalogue.url}: no individuals to export")
+    occ_all = pd.concat(occurrences, ignore_index=True)
+    mof_all = pd.concat(measurements, ignore_index=True) if measurements else None
     sites = sorted({str(r["site"]) for r in records})
     years = sorted({int(r["year"]) for r in records})
     write_darwin_core_archive(
@@ -134,8 +96,74 @@ def export_darwin_core(
             f"({', '.join(sites)}) in {', '.join(map(str, years))}."
         ),
         creator=creator,
+        measurements=mof_all,
         package_id=f"reefcensus-catalogue:{'+'.join(e.split(':')[2] for e in ev_all['eventID'])}"[
             :200
         ],
     )
-    return {"path": str(Path(path)), "events": len(ev_all), "occurrences": len(occ_all)}
+    return {
+        "path": str(Path(path)),
+        "events": len(ev_all),
+        "occurrences": len(occ_all),
+        "measurements": 0 if mof_all is None else len(mof_all),
+    }
+
+
+def _event(rec: dict[str, Any], eid: str, to_wgs84, protocol: str | None) -> pd.DataFrame:
+    """The event row of one survey (its record in the catalogue)."""
+    from reefcensus.report.darwin_core import event_table
+
+    outline = shapely.transform(
+        rec["geometry"], lambda xy: np.column_stack(to_wgs84.transform(xy[:, 0], xy[:, 1]))
+    )
+    centre = outline.centroid
+    depth = (rec["depth_min_m"], rec["depth_max_m"])
+    ev = event_table(
+        survey_id=eid,
+        t_first=float(rec["t_first"]),
+        t_last=float(rec["t_last"]),
+        footprint_wkt=shapely.to_wkt(outline, rounding_precision=7),
+        centre_lonlat=(centre.x, centre.y),
+        n_images=int(rec["n_images"]),
+        area_m2=float(rec["area_m2"]),
+        protocol=protocol
+        or rec["config"].get("export", {}).get("sampling_protocol")
+        or DEFAULT_PROTOCOL,
+        depth_range_m=None if depth[0] is None or pd.isna(depth[0]) else depth,
+    )
+    ev.insert(1, "locality", rec["site"])
+    ev.insert(2, "year", int(rec["year"]))
+    return ev
+
+
+def _occurrences(
+    rec: dict[str, Any],
+    eid: str,
+    ind: pd.DataFrame,
+    det: pd.DataFrame,
+    taxa: Mapping[str, Any] | None,
+    navigation_accuracy_m: float,
+) -> tuple[pd.DataFrame, pd.DataFrame]:
+    """The occurrences of one survey's individuals ``ind`` (its detections ``det``) and the
+    eMoF rows of those with a size, as the run's own export writes them."""
+    from reefcensus.report.darwin_core import (
+        coordinate_uncertainty,
+        measurement_table,
+        occurrence_table,
+        taxon_table,
+    )
+
+    export = rec["config"].get("export", {})
+    table = taxon_table({**dict(export.get("taxa", {})), **dict(taxa or {})})
+    ind = ind.assign(detection_ids=[json.loads(v) for v in ind["detection_ids"]])
+    loc = pd.DataFrame(det[["detection_id", "x", "y"]]).dropna()
+    occ = occurrence_table(
+        ind,
+        CRS.from_user_input(rec["crs"]),
+        survey_id=eid,
+        taxa=table,
+        uncertainty_m=coordinate_uncertainty(ind, loc, navigation_accuracy_m=navigation_accuracy_m),
+        verification=export.get("verification", "unverified"),
+    )
+    aspect = rec["config"].get("localise", {}).get("size_aspect")
+    return occ, measurement_table(ind, survey_id=eid, aspect=aspect)

@@ -33,6 +33,7 @@ import shapely
 from pyproj import CRS
 from shapely.geometry.base import BaseGeometry
 
+from reefcensus.aggregate.sizes import INDIVIDUAL_SIZE_COLUMNS
 from reefcensus.errors import InputError
 
 
@@ -573,7 +574,7 @@ def _individuals(ind: pd.DataFrame) -> pd.DataFrame:
     if not len(ind):
         return pd.DataFrame(columns=["individual_id", "geometry"])
     cols = ["individual_id", "method", "label", "n_detections", "t_first", "t_last", "x", "y", "z"]
-    i = ind[cols].copy()
+    i = ind[cols + [c for c in INDIVIDUAL_SIZE_COLUMNS if c in ind]].copy()
     i["detection_ids"] = [json.dumps(np.asarray(v).ravel().tolist()) for v in ind["detection_ids"]]
     i["geometry"] = list(shapely.points(i["x"].to_numpy(float), i["y"].to_numpy(float)))
     return i

@@ -12,7 +12,7 @@ table           geometry    one row per
 surveys         Polygon     survey (run): site, year, date, ``run.json`` provenance
 images          Polygon     image footprint (``footprints.parquet``)
 detections      Point       detection, localised where it was (status), verification
-individuals     Point       individual after aggregation
+individuals     Point       individual after aggregation, with its size where measured
 quadrats        Polygon     quadrat of the run's grid, with its cover where segmented
 densities       (none)      quadrat and label: automated (and manual) count and density
 complexity      (none)      quadrat and complexity band: the band's mean in the quadrat
@@ -24,8 +24,9 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-#: bumped when a table changes; a catalogue of another version is refused with the reason
-SCHEMA_VERSION = "1"
+#: bumped when a table changes, with a step in :mod:`reefcensus.catalogue.migrations` that
+#: upgrades a catalogue of the version before (version 2: the individuals' sizes)
+SCHEMA_VERSION = "2"
 
 
 @dataclass(frozen=True)
@@ -114,6 +115,12 @@ TABLES: dict[str, TableSpec] = {
                 ("x", "float"),
                 ("y", "float"),
                 ("z", "float"),
+                # version 2: the size of the individual (aggregate/sizes.py), NULL if none
+                ("size_m", "float"),
+                ("size_lo_m", "float"),
+                ("size_hi_m", "float"),
+                ("size_coverage", "float"),
+                ("n_sized", "int"),
             ),
             "Point",
         ),

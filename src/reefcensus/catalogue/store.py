@@ -30,6 +30,7 @@ from pyproj.exceptions import CRSError
 from shapely.geometry.base import BaseGeometry
 
 from reefcensus.catalogue.backends import Backend, CatalogueError, open_backend
+from reefcensus.catalogue.migrations import upgrade
 from reefcensus.catalogue.runs import RunTables, read_run
 from reefcensus.catalogue.schema import SCHEMA_VERSION, SURVEY_TABLES, TABLES
 from reefcensus.crs import transformer
@@ -71,6 +72,8 @@ class Catalogue:
     def __init__(self, backend: Backend, crs: CRS) -> None:
         self.backend = backend
         self.crs = crs
+        #: the schema upgrades :meth:`open` made (:mod:`reefcensus.catalogue.migrations`)
+        self.upgraded: list[str] = []
 
     # ------------------------------------------------------------------ opening
     @classmethod
@@ -114,11 +117,7 @@ class Catalogue:
             # another process created it first: open it as any existing catalogue
         backend.bind(0)
         have_info = cls._read_info(backend)
-        if have_info.get("schema_version") != SCHEMA_VERSION:
-            raise CatalogueError(
-                f"catalogue {backend.url}: schema version {have_info.get('schema_version')!r}, "
-                f"this reefcensus reads version {SCHEMA_VERSION!r}"
-            )
+        upgraded = upgrade(backend, have_info.get("schema_version"))  # or refused, said why
         have = CRS.from_user_input(have_info["crs"])
         if crs is not None and parse_crs(crs, "catalogue CRS") != have:
             raise CatalogueError(
@@ -126,7 +125,9 @@ class Catalogue:
                 "has one CRS (surveys are reprojected into it)"
             )
         backend.bind(int(have.to_epsg() or 0))
-        return cls(backend, have)
+        cat = cls(backend, have)
+        cat.upgraded = upgraded
+        return cat
 
     @staticmethod
     def _read_info(backend: Backend) -> dict[str, str]:

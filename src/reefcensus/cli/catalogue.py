@@ -12,7 +12,7 @@ import typer
 from rich.markup import escape
 
 from reefcensus.cli.app import app
-from reefcensus.cli.common import JsonFlag, Output
+from reefcensus.cli.common import JsonFlag, Output, err
 from reefcensus.cli.common import _emit as _emit_markup
 from reefcensus.errors import ReefcensusError
 
@@ -39,9 +39,14 @@ def _emit(result: dict[str, Any], as_json: bool, lines: list[str]) -> None:
 
 
 def _open(url: str, crs: str | None = None, *, create: bool = False):
+    """The catalogue, upgraded to this reefcensus's schema where it was older (said on
+    stderr)."""
     from reefcensus.catalogue import Catalogue
 
-    return Catalogue.open(url, crs=crs, create=create)
+    cat = Catalogue.open(url, crs=crs, create=create)
+    for step in cat.upgraded:
+        err.print(f"catalogue {cat.url} upgraded: {step}", highlight=False, markup=False)
+    return cat
 
 
 def _survey_rows(df) -> list[dict[str, Any]]:
@@ -227,7 +232,10 @@ def export(
     _emit(
         result,
         as_json,
-        [f"{result['events']} events, {result['occurrences']} occurrences -> {output}"],
+        [
+            f"{result['events']} events, {result['occurrences']} occurrences, "
+            f"{result['measurements']} measurements (sizes) -> {output}"
+        ],
     )
 
 
