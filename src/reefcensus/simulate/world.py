@@ -20,6 +20,7 @@ Pipeline (all deterministic for a seed):
 from __future__ import annotations
 
 import json
+import os
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
@@ -309,8 +310,18 @@ def lobster_colour(
     """Which points fall on a lobster (body, head or antennae) and their colour."""
     hit = np.zeros(len(px), dtype=bool)
     rgb = np.zeros((len(px), 3))
+    if not len(px):
+        return hit, rgb
+    # the points' bounding box: a lobster clearly outside it (by more than any rounding of
+    # the test below) touches none of them, so its arithmetic over every point is skipped
+    x_lo, x_hi, y_lo, y_hi = px.min(), px.max(), py.min(), py.max()
     for lob in lobsters.itertuples(index=False):
         L = lob.size_m
+        reach = 1.2 * L + 1e-6
+        if lob.x - reach > x_hi or lob.x + reach < x_lo:
+            continue
+        if lob.y - reach > y_hi or lob.y + reach < y_lo:
+            continue
         near = (np.abs(px - lob.x) < 1.2 * L) & (np.abs(py - lob.y) < 1.2 * L)
         if not near.any():
             continue
@@ -555,23 +566,38 @@ def simulate_world(
     )
     pix = np.column_stack([uu.ravel(), vv.ravel()])
     rays_by_camera = {cid: pixel_to_ray(cam, pix) for cid, cam in cameras.items()}
+    cos3_by_camera = {cid: rays[:, 2:3] ** 3 for cid, rays in rays_by_camera.items()}
     frame_times = frames["timestamp"].to_numpy()
+    frame_cameras = frames["camera_id"].tolist()
+    frame_paths = frames["path"].tolist()
     import cv2
 
-    for k in progress(range(len(frames)), description="rendering frames", enabled=show_progress):
-        rays_c = rays_by_camera[frames["camera_id"].iloc[k]]
+    def render(k: int) -> None:
+        rays_c = rays_by_camera[frame_cameras[k]]
         d = rays_c @ R[k].T
         hits = caster.first_hit(np.repeat(centres[k][None], len(d), 0), d)
         rgb = np.zeros((len(d), 3))
         h = hits.hit
         rgb[h] = shade(hits.point[h], hits.triangle_id[h], frame_times[k])
         rng_m = np.where(h, hits.t, 20.0)[:, None]
-        cos = rays_c[:, 2:3]
-        light = np.clip(cos**3 * (cfg.altitude_m / rng_m) ** 2 * 1.15, 0, 1.3)
+        light = np.clip(
+            cos3_by_camera[frame_cameras[k]] * (cfg.altitude_m / rng_m) ** 2 * 1.15, 0, 1.3
+        )
         trans = np.exp(-ATTENUATION * 2 * rng_m)  # down to the seafloor and back
         img = rgb * trans * light + WATER * (1 - np.exp(-0.08 * rng_m))
         img = np.clip(img, 0, 255).astype(np.uint8).reshape(camera.height, camera.width, 3)
-        cv2.imwrite(str(out / frames["path"].iloc[k]), img[..., ::-1])
+        cv2.imwrite(str(out / frame_paths[k]), img[..., ::-1])
+
+    # frames are independent: one per core (Embree, numpy, scipy and OpenCV release the
+    # GIL), each written by its own thread; the pixels do not depend on the order
+    from concurrent.futures import ThreadPoolExecutor
+
+    with ThreadPoolExecutor(max(1, min(2, os.cpu_count() or 1))) as pool:
+        done = pool.map(render, range(len(frames)))
+        for _ in progress(
+            done, description="rendering frames", total=len(frames), enabled=show_progress
+        ):
+            pass
 
     # orthomosaic: nearest frame centre, rendered without the water column
     mres = cfg.mosaic_resolution_m
