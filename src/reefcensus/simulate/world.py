@@ -403,10 +403,28 @@ def _sample_texture(
 ) -> np.ndarray:
     col = x / res - 0.5
     row = (size_m - y) / res - 0.5
-    return np.stack(
-        [map_coordinates(tex[..., k], [row, col], order=1, mode="nearest") for k in range(3)],
-        axis=1,
-    )
+    return bilinear_nearest(tex, row, col)
+
+
+def bilinear_nearest(grid: np.ndarray, row: np.ndarray, col: np.ndarray) -> np.ndarray:
+    """``map_coordinates(grid[..., k], [row, col], order=1, mode="nearest")`` for every
+    channel ``k`` of a float (h, w, c) grid at once, (n, c), bit for bit: scipy's weights
+    (``1 - frac`` and one minus that, from the coordinate as given), its taps clamped to
+    the grid, and its sum in its order, ``t += (value * w_row) * w_col``."""
+    h, w = grid.shape[:2]
+    r0, c0 = np.floor(row), np.floor(col)
+    wr0 = 1.0 - (row - r0)
+    wc0 = 1.0 - (col - c0)
+    wr1, wc1 = (1.0 - wr0)[:, None], (1.0 - wc0)[:, None]
+    wr0, wc0 = wr0[:, None], wc0[:, None]
+    i, j = r0.astype(np.intp), c0.astype(np.intp)
+    i0, i1 = np.clip(i, 0, h - 1), np.clip(i + 1, 0, h - 1)
+    j0, j1 = np.clip(j, 0, w - 1), np.clip(j + 1, 0, w - 1)
+    t = (grid[i0, j0] * wr0) * wc0
+    t += (grid[i0, j1] * wr0) * wc1
+    t += (grid[i1, j0] * wr1) * wc0
+    t += (grid[i1, j1] * wr1) * wc1
+    return t
 
 
 def _write_geotiff(path: Path, data: np.ndarray, transform, crs, nodata=None) -> None:
