@@ -126,9 +126,10 @@ def _oplab_pieces(path: str | PathLike[str], rejects: Rejects, meta: dict[str, o
             for i in np.flatnonzero(keep & (image == "").to_numpy()):
                 rejects.add(int(lines[i]), "relative_path", "missing image path")
                 keep[i] = False
-        table = values.loc[keep].copy()
+        every = bool(keep.all())  # the usual case: no copy of what validate_fields copied
+        table = values if every else values.loc[keep].copy()
         if not vehicle:
-            table["image"] = image[keep].astype(str)
+            table["image"] = (image if every else image[keep]).astype(str)
         table = table.reset_index(drop=True)
         order.check(table["timestamp"].to_numpy(), lines[keep])
         yield table

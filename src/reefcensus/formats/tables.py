@@ -212,12 +212,13 @@ def numeric_columns(
     out = {}
     keep = np.ones(len(raw), dtype=bool) if keep is None else keep.copy()
     for name, col in columns.items():
-        if isinstance(raw[col].dtype, pd.ArrowDtype):  # numbers already (_arrow_chunk)
-            parsed = raw[col].array._pa_array
+        column = raw[col]
+        if isinstance(column.dtype, pd.ArrowDtype):  # numbers already (_arrow_chunk)
+            parsed = column.array._pa_array
             empty = np.asarray(parsed.is_null().to_numpy(zero_copy_only=False), dtype=bool)
             values = np.asarray(parsed.to_numpy(zero_copy_only=False), dtype=float)
         else:
-            cells = _stripped_cells(raw[col])
+            cells = _stripped_cells(column)
             values, empty = _cells_to_float(cells)
         bad = ~np.isfinite(values)
         if name in optional:
@@ -347,6 +348,15 @@ def _other_line_break(data: bytes) -> bool:
     return not data.isascii() and any(b in data for b in _OTHER_LINE_BREAKS if len(b) > 1)
 
 
+def _blank_line(data: bytes) -> bool:
+    """Whether ``data`` holds ``\n\n`` or ``\n\r\n`` (one vectorised pass over the newlines:
+    ``bytes.__contains__`` with a two-byte needle is several times slower)."""
+    nl = np.frombuffer(data, dtype=np.uint8) == 10
+    if bool(np.any(nl[1:] & nl[:-1])):
+        return True
+    return b"\r" in data and b"\n\r\n" in data
+
+
 def _simple_chunk(data: bytes, commas: int | None, comment_prefix: str | None) -> bool:
     """True if ``data`` may go to :func:`_arrow_chunk`: no quote, comment or other line
     break, and a first line with at least one comma (``commas``: the header's count when
@@ -356,7 +366,7 @@ def _simple_chunk(data: bytes, commas: int | None, comment_prefix: str | None) -
         return False
     if b"\r" in data and data.count(b"\r") != data.count(b"\r\n"):
         return False
-    if data[:1] in (b"\n", b"\r") or b"\n\n" in data or b"\n\r\n" in data:
+    if data[:1] in (b"\n", b"\r") or _blank_line(data):
         return False  # a blank line (pyarrow would make it a row of empty cells)
     if comment_prefix and re.search(rb"(?m)^\s*" + re.escape(comment_prefix.encode()), data):
         return False
@@ -488,10 +498,12 @@ def iter_csv_text(
     header: list[str] | None = None
     line, newlines = 1, 0
     for offset, data in _byte_chunks(path, chunk_bytes or CHUNK_BYTES):
-        text = _decode_chunk(path, data, offset, newlines)
         first = header is None
+        # ASCII is UTF-8: a later ASCII piece is decoded only if the csv module reads it
+        text = None if not first and data.isascii() else _decode_chunk(path, data, offset, newlines)
         fast = False
         if first:
+            assert text is not None
             head = text.split("\n", 1)[0].rstrip("\r").split(",")
             names = [h.strip() for h in head]
             if all(names) and len(set(names)) == len(names):
@@ -513,6 +525,8 @@ def iter_csv_text(
             width_errors: dict[int, int] = {}
             n_lines = len(df) + (1 if first else 0)
         else:
+            if text is None:
+                text = _decode_chunk(path, data, offset, newlines)
             lines = split_lines(text)
             header, rows, numbers, width_errors = _careful_rows(
                 path, lines, line, header, comment_prefix
@@ -523,7 +537,9 @@ def iter_csv_text(
                 df = pd.DataFrame(rows, columns=header, dtype="string")
                 df["_line"] = np.array(numbers, dtype=int)
         line += n_lines
-        newlines += data.count(b"\n")
+        # a pyarrow piece has no blank line and no other line break: one \n per line (the
+        # last piece may lack its final one, and no piece follows it)
+        newlines += n_lines if lines is None else data.count(b"\n")
         if df is not None:
             assert header is not None
             df.attrs["width_errors"] = width_errors

@@ -12,7 +12,7 @@ from __future__ import annotations
 
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import overload
+from typing import Any, overload
 
 import numpy as np
 import pandas as pd
@@ -106,22 +106,24 @@ def validate_fields(
         column (``ok``, ``missing``, ``no_bottom_lock``) is added when ``altitude`` is present
     keep : (n,) bool
     """
-    values = values.copy()
     keep = keep.copy()
     columns = columns or {}
-    if "altitude" in values:
-        alt = values["altitude"].to_numpy(float)
+    # every column as it is but altitude, heading and roll, which become floats; one table
+    # built at the end (a DataFrame copy and a column set per field cost more than the checks)
+    out: dict[str, Any] = {c: values[c].array for c in values.columns}
+    checked = {c: values[c].to_numpy(float) for c in values.columns if c in FIELD_RULES}
+    if "altitude" in checked:
+        alt = checked["altitude"]
         status = np.where(np.isnan(alt), "missing", "ok").astype(object)
         zero = alt == 0
         status[zero] = "no_bottom_lock"
-        alt = np.where(zero, np.nan, alt)
-        values["altitude"] = alt
-        values["altitude_status"] = status
+        out["altitude"] = checked["altitude"] = np.where(zero, np.nan, alt)
+        out["altitude_status"] = status
     for name in values.columns:
         rule = FIELD_RULES.get(name)
         if rule is None:
             continue
-        v = values[name].to_numpy(float)
+        v = checked[name]
         # altitude 0 (no bottom lock) is NaN by now, so it counts as missing too
         missing = np.isnan(v) & (name in optional or name == "altitude")
         with np.errstate(invalid="ignore"):
@@ -139,11 +141,11 @@ def validate_fields(
             line = lines[i]
             rejects.add(int(line) if line is not None and line > 0 else None, col, reason)
         keep &= ~bad
-    if "heading" in values:
-        values["heading"] = np.remainder(values["heading"].to_numpy(float), TWO_PI)
-    if "roll" in values:
-        values["roll"] = _wrap_pi(values["roll"].to_numpy(float))
-    return values, keep
+    if "heading" in checked:
+        out["heading"] = np.remainder(checked["heading"], TWO_PI)
+    if "roll" in checked:
+        out["roll"] = _wrap_pi(checked["roll"])
+    return pd.DataFrame(out, index=values.index), keep
 
 
 class FileLines(Sequence[tuple[int, str]]):
