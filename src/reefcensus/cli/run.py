@@ -106,6 +106,11 @@ def demo(
 
     # a survey already rendered there with this seed is kept: a rerun resumes every stage
     sim = simulate_world(out_dir / "survey", "demo", seed=seed, reuse=True)
+    # the frames were rendered on two threads: what they freed in their malloc arenas goes
+    # back to the system before the pipeline runs
+    from reefcensus.detect.predict import release_freed_memory
+
+    release_freed_memory()
     toml = Path(sim["outputs"]["survey"])
     done = "already rendered (kept)" if sim.get("reused") else "rendered"
     err.print(f"demo survey {done} in {toml.parent}", highlight=False)
