@@ -611,9 +611,9 @@ def simulate_world(
     from concurrent.futures import ThreadPoolExecutor
 
     with ThreadPoolExecutor(max(1, min(2, os.cpu_count() or 1))) as pool:
-        done = pool.map(render, range(len(frames)))
+        frames_done = pool.map(render, range(len(frames)))
         for _ in progress(
-            done, description="rendering frames", total=len(frames), enabled=show_progress
+            frames_done, description="rendering frames", total=len(frames), enabled=show_progress
         ):
             pass
 
