@@ -66,21 +66,7 @@ def iter_oplab_navigation(path: str | PathLike[str]) -> NavigationReader:
 
 
 #: The columns read as numbers (both layouts), parsed as numbers by pyarrow where it can.
-_OPLAB_NUMBERS = frozenset(
-    {
-        "timestamp",
-        "timestamp [s]",
-        "northing [m]",
-        "easting [m]",
-        "depth [m]",
-        "roll [deg]",
-        "pitch [deg]",
-        "heading [deg]",
-        "altitude [m]",
-        "latitude [deg]",
-        "longitude [deg]",
-    }
-)
+_OPLAB_NUMBERS = frozenset(OPLAB_VEHICLE_COLUMNS + OPLAB_COLUMNS) - {"relative_path"}
 
 
 def _oplab_pieces(path: str | PathLike[str], rejects: Rejects, meta: dict[str, object]):

@@ -48,9 +48,15 @@ def check_config(
 
 
 def check_inputs(cfg: PipelineConfig, base: Path) -> list[Finding]:
-    """The detections file the settings name exists (found at second zero, not when the
-    detections stage opens it after the survey's checks)."""
+    """The detections file the settings name exists, and the settings name a detections file
+    or a detector, not both (found at second zero, not by the detections stage)."""
     path = cfg.detections.path
+    if path is not None and cfg.detections.checkpoint is not None:
+        message = (
+            "both a detections path and a detector checkpoint are given (expected one of path "
+            "(read detections) and checkpoint (run the detector))"
+        )
+        return [Finding("error", "inputs", message, "detections")]
     if path is None:
         return []
     full = path if path.is_absolute() else base / path
