@@ -1,7 +1,7 @@
 """Compile the bayes sampler's numba kernels once, at install (``make setup`` runs
 ``python -m reefcensus.aggregate.warmup``), so that a newcomer's first ``make demo`` or
 ``reefcensus aggregate`` does not spend half a minute compiling.  The compiled kernels are
-numba's on-disk cache (``cache=True``, in ``__pycache__`` beside ``sampler.py``); a warm-up
+numba's on-disk cache (``cache=True``, in ``__pycache__`` beside ``sampler*.py``); a warm-up
 on a tiny simulated survey reaches every kernel the default call uses."""
 
 from __future__ import annotations
