@@ -226,6 +226,89 @@ def _priors_record(priors: Priors) -> dict[str, Any]:
     )
 
 
+def _fixed_at_pilot(
+    given: Priors, model: RandomWalkModel, learnt: LabelPosterior
+) -> tuple[Priors, RandomWalkModel]:
+    """The priors and walk with everything the pilot chain ``learnt`` fixed at its
+    posterior mean (P_D, λ, the habitat's b, ρ, σ² and the localisation error where
+    learnt): the MAP alone of a survey without the posterior."""
+    used = replace(
+        given,
+        p_detect=float(learnt.p_detect_samples.mean()),
+        false_alarms_per_image=float(learnt.false_alarm_samples.mean()),
+        learn_sigma2=False,
+        learn_localisation=False,
+    )
+    if learnt.coefficient_samples is not None:  # the habitat's b: its posterior mean
+        used = replace(
+            used,
+            density_coefficients=tuple(float(v) for v in learnt.coefficient_samples.mean(axis=0)),
+        )
+    label_model = replace(model, density_per_m2=float(learnt.density_samples.mean()))
+    if learnt.sigma2_samples is not None:  # σ² learnt too: its posterior mean
+        label_model = replace(label_model, sigma2_m2_per_s=float(learnt.sigma2_samples.mean()))
+    if learnt.localisation_samples is not None:
+        label_model = replace(
+            label_model, localisation_sd_m=float(learnt.localisation_samples.mean())
+        )
+    return used, label_model
+
+
+def _tracks(post: LabelPosterior, idx: np.ndarray) -> tuple[list, list, list[float]]:
+    """The tracks of the association (false alarms are lone detections: left out): each
+    track's detections (the label's rows), its members (``idx``: the table's rows) and its
+    probability of being real (its detections' largest)."""
+    from reefcensus.aggregate import sampler
+
+    order, ptr = sampler.chain_order(post.successor)
+    real = ~post.false_alarm[order[ptr[:-1]]]
+    pieces = np.split(order, ptr[1:-1])
+    tracks = [p.tolist() for p, r in zip(pieces, real, strict=True) if r]
+    members = [idx[p] for p, r in zip(pieces, real, strict=True) if r]
+    return tracks, members, np.maximum.reduceat(post.p_real[order], ptr[:-1])[real].tolist()
+
+
+def _pilot(
+    sub: pd.DataFrame,
+    footprints: pd.DataFrame,
+    *,
+    model: RandomWalkModel,
+    priors: Priors,
+    horizon_s: float,
+    seed: int,
+    label: str,
+    run: bool,
+    learn_max: int,
+    posterior: bool,
+) -> tuple[LabelPosterior | None, tuple[float, float] | None]:
+    """Where ``run``: the pilot chain on the first ``learn_max`` detections of a large
+    survey's label (or of any label without the posterior) and, with the posterior, the
+    P_D range the whole label's chain is sampled on: a fine grid over the values the pilot's
+    chain visited and 1.5 coarse steps on either side (its P_D posterior is narrower)."""
+    if not run:
+        return None, None
+    first = sub.iloc[:learn_max]
+    t_end = float(first["timestamp"].max()) + horizon_s
+    pilot = label_posterior(
+        first,
+        footprints[footprints["timestamp"] <= t_end],
+        model=model,
+        priors=priors,
+        horizon_s=horizon_s,
+        seed=seed,
+        label=label,
+        chains=1,  # its P_D range and walk are what is wanted, not an R-hat
+    )
+    if not posterior:
+        return pilot, None
+    step = float(P_DETECT_GRID[1] - P_DETECT_GRID[0])
+    p_range = (
+        float(pilot.p_detect_samples.min()) - 1.5 * step,
+        float(pilot.p_detect_samples.max()) + 1.5 * step,
+    )
+    return pilot, p_range
+
+
 def aggregate_bayes(
     localised: pd.DataFrame,
     *,
@@ -265,8 +348,6 @@ def aggregate_bayes(
     ``abundance_ess``, ``model_check`` (the posterior predictive check of the links) and
     ``notes``; ``meta["notes"]`` gathers the notes of every label (empty: nothing to
     distrust)."""
-    from reefcensus.aggregate import sampler
-    from reefcensus.aggregate.posterior import convolve, summarise
     from reefcensus.aggregate.result import (
         HYPOTHESIS_COLUMNS,
         _by_label,
@@ -300,54 +381,20 @@ def aggregate_bayes(
         fixed = given.p_detect is not None and given.false_alarms_per_image is not None
         # the habitat's coefficients are learnt by a chain, even with P_D and λ fixed
         fixed = fixed and given.density_covariates is None
-        pilot = None  # the chain on the first learn_max detections, for a large survey
-        if not fixed and (not posterior or (len(sub) > learn_max and given.p_detect is None)):
-            first = sub.iloc[:learn_max]
-            t_end = float(first["timestamp"].max()) + horizon_s
-            pilot = label_posterior(
-                first,
-                footprints[footprints["timestamp"] <= t_end],
-                model=model,
-                priors=given,
-                horizon_s=horizon_s,
-                seed=seed + i,
-                label=label,
-                chains=1,  # its P_D range and walk are what is wanted, not an R-hat
-            )
-        p_range = None
-        if posterior and pilot is not None:
-            # the whole survey's chain on a fine grid over the P_D values the pilot's chain
-            # visited, and 1.5 coarse steps on either side (its P_D posterior is narrower)
-            step = float(P_DETECT_GRID[1] - P_DETECT_GRID[0])
-            p_range = (
-                float(pilot.p_detect_samples.min()) - 1.5 * step,
-                float(pilot.p_detect_samples.max()) + 1.5 * step,
-            )
+        pilot, p_range = _pilot(
+            sub,
+            footprints,
+            model=model,
+            priors=given,
+            horizon_s=horizon_s,
+            seed=seed + i,
+            label=label,
+            run=not fixed and (not posterior or (len(sub) > learn_max and given.p_detect is None)),
+            learn_max=learn_max,
+            posterior=posterior,
+        )
         if not posterior and pilot is not None:
-            learnt = pilot
-            used = replace(
-                given,
-                p_detect=float(learnt.p_detect_samples.mean()),
-                false_alarms_per_image=float(learnt.false_alarm_samples.mean()),
-                learn_sigma2=False,
-                learn_localisation=False,
-            )
-            if learnt.coefficient_samples is not None:  # the habitat's b: its posterior mean
-                used = replace(
-                    used,
-                    density_coefficients=tuple(
-                        float(v) for v in learnt.coefficient_samples.mean(axis=0)
-                    ),
-                )
-            label_model = replace(model, density_per_m2=float(learnt.density_samples.mean()))
-            if learnt.sigma2_samples is not None:  # σ² learnt too: its posterior mean
-                label_model = replace(
-                    label_model, sigma2_m2_per_s=float(learnt.sigma2_samples.mean())
-                )
-            if learnt.localisation_samples is not None:
-                label_model = replace(
-                    label_model, localisation_sd_m=float(learnt.localisation_samples.mean())
-                )
+            used, label_model = _fixed_at_pilot(given, model, pilot)
         post = label_posterior(
             sub,
             footprints,
@@ -365,13 +412,8 @@ def aggregate_bayes(
             walk_plug_in=pilot.walk_plug_in if posterior and pilot is not None else None,
             chains=chains,
         )
-        # the tracks of the association (false alarms are lone detections: left out)
-        order, ptr = sampler.chain_order(post.successor)
-        real = ~post.false_alarm[order[ptr[:-1]]]
-        pieces = np.split(order, ptr[1:-1])
-        tracks = [p.tolist() for p, r in zip(pieces, real, strict=True) if r]
-        members = [idx[p] for p, r in zip(pieces, real, strict=True) if r]
-        p_real_all += np.maximum.reduceat(post.p_real[order], ptr[:-1])[real].tolist()
+        tracks, members, p_real = _tracks(post, idx)
+        p_real_all += p_real
         fa = np.flatnonzero(post.false_alarm)
         if len(fa):
             alarms.append(
@@ -417,6 +459,15 @@ def aggregate_bayes(
     )
     # individuals come out in the order of the members: the probability that each is real
     result.individuals["p_real"] = p_real_all
+    _abundance(result, pmfs, labels, posterior=posterior)
+    return result
+
+
+def _abundance(result: Any, pmfs: list, labels: dict[str, dict[str, Any]], *, posterior: bool):
+    """The survey's abundance in ``result.meta`` and ``result.abundance_pmf``: the labels'
+    posteriors ``pmfs`` convolved (without the posterior: the MAP's count)."""
+    from reefcensus.aggregate.posterior import convolve, summarise
+
     if pmfs:
         lo, pmf = convolve(pmfs)
         result.meta.update(summarise(lo, pmf))
@@ -448,4 +499,3 @@ def aggregate_bayes(
             }
         )
         result.abundance_pmf = pd.DataFrame({"abundance": [0], "probability": [1.0]})
-    return result

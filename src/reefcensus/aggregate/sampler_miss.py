@@ -211,6 +211,119 @@ def _rect_gap(ax0, ay0, ax1, ay1, box) -> float:
     return sqrt(dx * dx + dy * dy)
 
 
+#: the images of a row handled jointly at most (the others: independent, to second order)
+_CAP = 256
+_EPS = 1e-6
+
+
+@nb.njit(cache=True)
+def _end_row(
+    out, j, side, t, x, y, img_t, boxes, blocks, skip, B, sigma2, loc_sd, horizon_s, grid,
+    n_paths, p_sim, base, sel, hist,
+):  # fmt: skip
+    """Row ``j`` of :func:`miss_terms`'s ``before`` (``side`` 0: backwards in time) or
+    ``after`` (1) into ``out``."""
+    m = img_t.shape[0]
+    bx0, by0, bx1, by1 = boxes
+    loc_var = loc_sd * loc_sd
+    ns = 0
+    s1 = 0.0
+    s2 = 0.0
+    if side == 0:
+        i = _first_after(img_t, t[j] - _EPS) - 1
+        step = -1
+    else:
+        i = _first_after(img_t, t[j] + _EPS)
+        step = 1
+    while 0 <= i < m:
+        dt = abs(img_t[i] - t[j])
+        if dt > horizon_s:
+            break
+        if skip and (i % B == 0 if step > 0 else (i + 1) % B == 0) and i // B < m // B:
+            # a whole block ahead: its longest lag is at its far end
+            far = i + step * (B - 1)
+            s_far = sqrt(max(sigma2 * abs(img_t[far] - t[j]) + loc_var, 1e-12))
+            if _box_distance(x[j], y[j], blocks[i // B]) > 5.0 * s_far:
+                i += step * B
+                continue
+        p = _p_inside(x[j], y[j], sigma2 * dt + loc_var, bx0[i], by0[i], bx1[i], by1[i])
+        if p >= p_sim and ns < _CAP:
+            sel[ns] = i
+            ns += 1
+        elif p > 1e-9:
+            s1 += p
+            s2 += p * p
+        i += step
+    if ns == 0 and s1 == 0.0:
+        return
+    state = _mix(base + np.uint64(2 * j + side) * np.uint64(0xD1B54A32D192ED03))
+    for c in range(hist.shape[0]):
+        hist[c] = 0.0
+    if ns:
+        _paths(
+            sel, ns, img_t, boxes, x[j], y[j], t[j], 0.0, 0.0, 0.0, False, sigma2, loc_sd,
+            n_paths, hist, state,
+        )  # fmt: skip
+    else:
+        hist[0] = n_paths
+    _log_escape(out, j, hist, n_paths, s1, s2, grid)
+
+
+@nb.njit(cache=True)
+def _bridge_row(
+    between, li, n, src, dst, t, x, y, img_t, boxes, blocks, skip, B, sigma2, loc_sd, grid,
+    n_paths, p_sim, base, sel, hist,
+):  # fmt: skip
+    """Row ``li`` of :func:`miss_terms`'s ``between``: the images between link ``li``'s two
+    detections, along Brownian bridges."""
+    m = img_t.shape[0]
+    bx0, by0, bx1, by1 = boxes
+    loc_var = loc_sd * loc_sd
+    a, b2 = src[li], dst[li]
+    ta, tb = t[a], t[b2]
+    span = tb - ta
+    ns = 0
+    s1 = 0.0
+    s2 = 0.0
+    i = _first_after(img_t, ta + _EPS)
+    # the bridge's mean stays on the segment a-b and its variance is at most
+    # sigma2 span / 4 + loc_var: a block beyond 5 sd of the whole segment is skipped
+    # (margins far above rounding)
+    sx0, sx1 = min(x[a], x[b2]) - 1e-6, max(x[a], x[b2]) + 1e-6
+    sy0, sy1 = min(y[a], y[b2]) - 1e-6, max(y[a], y[b2]) + 1e-6
+    reach = 5.0 * sqrt(sigma2 * span * 0.25 + loc_var) * (1.0 + 1e-6) + 1e-6
+    while i < m and img_t[i] < tb - _EPS:
+        if skip and i % B == 0 and i // B < m // B:
+            if _rect_gap(sx0, sy0, sx1, sy1, blocks[i // B]) > reach:
+                i += B
+                continue
+        f = (img_t[i] - ta) / span
+        mx = x[a] + f * (x[b2] - x[a])
+        my = y[a] + f * (y[b2] - y[a])
+        var = sigma2 * (img_t[i] - ta) * (tb - img_t[i]) / span + loc_var
+        p = _p_inside(mx, my, var, bx0[i], by0[i], bx1[i], by1[i])
+        if p >= p_sim and ns < _CAP:
+            sel[ns] = i
+            ns += 1
+        elif p > 1e-9:
+            s1 += p
+            s2 += p * p
+        i += 1
+    if ns == 0 and s1 == 0.0:
+        return
+    state = _mix(base + np.uint64(2 * n + li) * np.uint64(0xD1B54A32D192ED03))
+    for c in range(hist.shape[0]):
+        hist[c] = 0.0
+    if ns:
+        _paths(
+            sel, ns, img_t, boxes, x[a], y[a], ta, x[b2], y[b2], tb, True, sigma2, loc_sd,
+            n_paths, hist, state,
+        )  # fmt: skip
+    else:
+        hist[0] = n_paths
+    _log_escape(between, li, hist, n_paths, s1, s2, grid)
+
+
 @nb.njit(cache=True, parallel=True)
 def miss_terms(
     t,
@@ -248,140 +361,29 @@ def miss_terms(
     The scan skips whole blocks of ``scan_block`` images (0: none) whose bounding box is
     beyond 5 sd of the position at the block's longest lag (every image in it has ``p = 0``,
     so the terms are exactly those of the image-by-image scan)."""
-    n, G, m = t.shape[0], grid.shape[0], img_t.shape[0]
-    bx0, by0, bx1, by1 = boxes
+    n, G = t.shape[0], grid.shape[0]
     B = max(scan_block, 1)
     skip = p_sim > 0.0 and scan_block > 0  # with p_sim <= 0 an image with p = 0 is simulated
     blocks = _block_boxes(boxes, B) if skip else np.empty((0, 4))
     before = np.zeros((n, G), dtype=np.float32)
     after = np.zeros((n, G), dtype=np.float32)
     between = np.zeros((src.shape[0], G), dtype=np.float32)
-    eps = 1e-6
-    cap = 256
-    loc_var = loc_sd * loc_sd
     base = _mix(np.uint64(seed) * np.uint64(0x9E3779B97F4A7C15) + np.uint64(1))
     for j in nb.prange(n):
-        sel = np.empty(cap, dtype=np.int64)
+        sel = np.empty(_CAP, dtype=np.int64)
         hist = np.zeros(33)
         for side in range(2):  # 0: before (backwards in time), 1: after
-            ns = 0
-            s1 = 0.0
-            s2 = 0.0
-            if side == 0:
-                i = _first_after(img_t, t[j] - eps) - 1
-                step = -1
-            else:
-                i = _first_after(img_t, t[j] + eps)
-                step = 1
-            while 0 <= i < m:
-                dt = abs(img_t[i] - t[j])
-                if dt > horizon_s:
-                    break
-                if skip and (i % B == 0 if step > 0 else (i + 1) % B == 0) and i // B < m // B:
-                    # a whole block ahead: its longest lag is at its far end
-                    far = i + step * (B - 1)
-                    s_far = sqrt(max(sigma2 * abs(img_t[far] - t[j]) + loc_var, 1e-12))
-                    if _box_distance(x[j], y[j], blocks[i // B]) > 5.0 * s_far:
-                        i += step * B
-                        continue
-                p = _p_inside(x[j], y[j], sigma2 * dt + loc_var, bx0[i], by0[i], bx1[i], by1[i])
-                if p >= p_sim and ns < cap:
-                    sel[ns] = i
-                    ns += 1
-                elif p > 1e-9:
-                    s1 += p
-                    s2 += p * p
-                i += step
-            if ns == 0 and s1 == 0.0:
-                continue
-            state = _mix(base + np.uint64(2 * j + side) * np.uint64(0xD1B54A32D192ED03))
-            for c in range(hist.shape[0]):
-                hist[c] = 0.0
-            if ns:
-                _paths(
-                    sel,
-                    ns,
-                    img_t,
-                    boxes,
-                    x[j],
-                    y[j],
-                    t[j],
-                    0.0,
-                    0.0,
-                    0.0,
-                    False,
-                    sigma2,
-                    loc_sd,
-                    n_paths,
-                    hist,
-                    state,
-                )
-            else:
-                hist[0] = n_paths
-            if side == 0:
-                _log_escape(before, j, hist, n_paths, s1, s2, grid)
-            else:
-                _log_escape(after, j, hist, n_paths, s1, s2, grid)
+            _end_row(
+                before if side == 0 else after, j, side, t, x, y, img_t, boxes, blocks, skip,
+                B, sigma2, loc_sd, horizon_s, grid, n_paths, p_sim, base, sel, hist,
+            )  # fmt: skip
     for li in nb.prange(src.shape[0]):
-        sel = np.empty(cap, dtype=np.int64)
+        sel = np.empty(_CAP, dtype=np.int64)
         hist = np.zeros(33)
-        a, b2 = src[li], dst[li]
-        ta, tb = t[a], t[b2]
-        span = tb - ta
-        ns = 0
-        s1 = 0.0
-        s2 = 0.0
-        i = _first_after(img_t, ta + eps)
-        # the bridge's mean stays on the segment a-b and its variance is at most
-        # sigma2 span / 4 + loc_var: a block beyond 5 sd of the whole segment is skipped
-        # (margins far above rounding)
-        sx0, sx1 = min(x[a], x[b2]) - 1e-6, max(x[a], x[b2]) + 1e-6
-        sy0, sy1 = min(y[a], y[b2]) - 1e-6, max(y[a], y[b2]) + 1e-6
-        reach = 5.0 * sqrt(sigma2 * span * 0.25 + loc_var) * (1.0 + 1e-6) + 1e-6
-        while i < m and img_t[i] < tb - eps:
-            if skip and i % B == 0 and i // B < m // B:
-                if _rect_gap(sx0, sy0, sx1, sy1, blocks[i // B]) > reach:
-                    i += B
-                    continue
-            f = (img_t[i] - ta) / span
-            mx = x[a] + f * (x[b2] - x[a])
-            my = y[a] + f * (y[b2] - y[a])
-            var = sigma2 * (img_t[i] - ta) * (tb - img_t[i]) / span + loc_var
-            p = _p_inside(mx, my, var, bx0[i], by0[i], bx1[i], by1[i])
-            if p >= p_sim and ns < cap:
-                sel[ns] = i
-                ns += 1
-            elif p > 1e-9:
-                s1 += p
-                s2 += p * p
-            i += 1
-        if ns == 0 and s1 == 0.0:
-            continue
-        state = _mix(base + np.uint64(2 * n + li) * np.uint64(0xD1B54A32D192ED03))
-        for c in range(hist.shape[0]):
-            hist[c] = 0.0
-        if ns:
-            _paths(
-                sel,
-                ns,
-                img_t,
-                boxes,
-                x[a],
-                y[a],
-                ta,
-                x[b2],
-                y[b2],
-                tb,
-                True,
-                sigma2,
-                loc_sd,
-                n_paths,
-                hist,
-                state,
-            )
-        else:
-            hist[0] = n_paths
-        _log_escape(between, li, hist, n_paths, s1, s2, grid)
+        _bridge_row(
+            between, li, n, src, dst, t, x, y, img_t, boxes, blocks, skip, B, sigma2, loc_sd,
+            grid, n_paths, p_sim, base, sel, hist,
+        )  # fmt: skip
     return before, after, between
 
 
