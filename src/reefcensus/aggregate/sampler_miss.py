@@ -217,6 +217,39 @@ _EPS = 1e-6
 
 
 @nb.njit(cache=True)
+def _select(p, i, p_sim, sel, ns, s1, s2):
+    """Image ``i`` (``p``: the animal's chance of being in it) into a row's joint set
+    ``sel`` (``p >= p_sim``, up to ``_CAP`` of them), else into the independent sums
+    ``s1 = Σp``, ``s2 = Σp²``; returns ``(ns, s1, s2)``."""
+    if p >= p_sim and ns < _CAP:
+        sel[ns] = i
+        ns += 1
+    elif p > 1e-9:
+        s1 += p
+        s2 += p * p
+    return ns, s1, s2
+
+
+@nb.njit(cache=True)
+def _escape_row(
+    out, row, state, sel, ns, img_t, boxes, xa, ya, ta, xb, yb, tb, bridge, sigma2, loc_sd,
+    n_paths, hist, s1, s2, grid,
+):  # fmt: skip
+    """Row ``row`` of ``out``: the paths (:func:`_paths`, from ``a``, or bridges to ``b``)
+    through the ``ns`` images of ``sel``, then the log escape probability on the grid."""
+    for c in range(hist.shape[0]):
+        hist[c] = 0.0
+    if ns:
+        _paths(
+            sel, ns, img_t, boxes, xa, ya, ta, xb, yb, tb, bridge, sigma2, loc_sd, n_paths,
+            hist, state,
+        )  # fmt: skip
+    else:
+        hist[0] = n_paths
+    _log_escape(out, row, hist, n_paths, s1, s2, grid)
+
+
+@nb.njit(cache=True)
 def _end_row(
     out, j, side, t, x, y, img_t, boxes, blocks, skip, B, sigma2, loc_sd, horizon_s, grid,
     n_paths, p_sim, base, sel, hist,
@@ -247,26 +280,15 @@ def _end_row(
                 i += step * B
                 continue
         p = _p_inside(x[j], y[j], sigma2 * dt + loc_var, bx0[i], by0[i], bx1[i], by1[i])
-        if p >= p_sim and ns < _CAP:
-            sel[ns] = i
-            ns += 1
-        elif p > 1e-9:
-            s1 += p
-            s2 += p * p
+        ns, s1, s2 = _select(p, i, p_sim, sel, ns, s1, s2)
         i += step
     if ns == 0 and s1 == 0.0:
         return
     state = _mix(base + np.uint64(2 * j + side) * np.uint64(0xD1B54A32D192ED03))
-    for c in range(hist.shape[0]):
-        hist[c] = 0.0
-    if ns:
-        _paths(
-            sel, ns, img_t, boxes, x[j], y[j], t[j], 0.0, 0.0, 0.0, False, sigma2, loc_sd,
-            n_paths, hist, state,
-        )  # fmt: skip
-    else:
-        hist[0] = n_paths
-    _log_escape(out, j, hist, n_paths, s1, s2, grid)
+    _escape_row(
+        out, j, state, sel, ns, img_t, boxes, x[j], y[j], t[j], 0.0, 0.0, 0.0, False, sigma2,
+        loc_sd, n_paths, hist, s1, s2, grid,
+    )  # fmt: skip
 
 
 @nb.njit(cache=True)
@@ -302,26 +324,15 @@ def _bridge_row(
         my = y[a] + f * (y[b2] - y[a])
         var = sigma2 * (img_t[i] - ta) * (tb - img_t[i]) / span + loc_var
         p = _p_inside(mx, my, var, bx0[i], by0[i], bx1[i], by1[i])
-        if p >= p_sim and ns < _CAP:
-            sel[ns] = i
-            ns += 1
-        elif p > 1e-9:
-            s1 += p
-            s2 += p * p
+        ns, s1, s2 = _select(p, i, p_sim, sel, ns, s1, s2)
         i += 1
     if ns == 0 and s1 == 0.0:
         return
     state = _mix(base + np.uint64(2 * n + li) * np.uint64(0xD1B54A32D192ED03))
-    for c in range(hist.shape[0]):
-        hist[c] = 0.0
-    if ns:
-        _paths(
-            sel, ns, img_t, boxes, x[a], y[a], ta, x[b2], y[b2], tb, True, sigma2, loc_sd,
-            n_paths, hist, state,
-        )  # fmt: skip
-    else:
-        hist[0] = n_paths
-    _log_escape(between, li, hist, n_paths, s1, s2, grid)
+    _escape_row(
+        between, li, state, sel, ns, img_t, boxes, x[a], y[a], ta, x[b2], y[b2], tb, True,
+        sigma2, loc_sd, n_paths, hist, s1, s2, grid,
+    )  # fmt: skip
 
 
 @nb.njit(cache=True, parallel=True)
