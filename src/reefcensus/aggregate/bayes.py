@@ -309,6 +309,85 @@ def _pilot(
     return pilot, p_range
 
 
+def _one_label(
+    sub: pd.DataFrame,
+    idx: np.ndarray,
+    label: str,
+    footprints: pd.DataFrame,
+    model: RandomWalkModel,
+    given: Priors,
+    *,
+    sweeps: int | None,
+    burn_in: int | None,
+    horizon_s: float,
+    n_paths: int | None,
+    seed: int,
+    posterior: bool,
+    learn_max: int,
+    chains: int,
+) -> tuple[list, pd.DataFrame, list[float], pd.DataFrame | None, dict[str, Any], Any]:
+    """One label's part of :func:`aggregate_bayes` (its detections ``sub``, rows ``idx`` of
+    the table): its pilot chain where needed, its posterior, and ``(members, hypotheses,
+    p_real per individual, false alarms rejected (or None), summary, abundance pmf)``."""
+    from reefcensus.aggregate.result import HYPOTHESIS_COLUMNS, _hyp_rows
+
+    used = given
+    label_model = model
+    fixed = given.p_detect is not None and given.false_alarms_per_image is not None
+    # the habitat's coefficients are learnt by a chain, even with P_D and λ fixed
+    fixed = fixed and given.density_covariates is None
+    pilot, p_range = _pilot(
+        sub,
+        footprints,
+        model=model,
+        priors=given,
+        horizon_s=horizon_s,
+        seed=seed,
+        label=label,
+        run=not fixed and (not posterior or (len(sub) > learn_max and given.p_detect is None)),
+        learn_max=learn_max,
+        posterior=posterior,
+    )
+    if not posterior and pilot is not None:
+        used, label_model = _fixed_at_pilot(given, model, pilot)
+    post = label_posterior(
+        sub,
+        footprints,
+        model=label_model,
+        priors=used,
+        sweeps=sweeps,
+        burn_in=burn_in,
+        horizon_s=horizon_s,
+        n_paths=n_paths,
+        seed=seed,
+        label=label,
+        sample=posterior,
+        p_detect_range=p_range,
+        # a large label: the miss terms at the walk its pilot learnt
+        walk_plug_in=pilot.walk_plug_in if posterior and pilot is not None else None,
+        chains=chains,
+    )
+    tracks, members, p_real = _tracks(post, idx)
+    fa = np.flatnonzero(post.false_alarm)
+    alarm = None
+    if len(fa):
+        alarm = pd.DataFrame(
+            {
+                "detection_id": sub["detection_id"].to_numpy()[fa],
+                "reason": [
+                    f"false alarm (posterior MAP; P(real) = {p:.2f})" for p in post.p_real[fa]
+                ],
+            }
+        )
+    summary = post.summary()
+    summary["priors"] = _priors_record(given)
+    hyp = pd.DataFrame(
+        _hyp_rows(label, 0, [(post.map_score, tracks)], sub["detection_id"].to_numpy()),
+        columns=HYPOTHESIS_COLUMNS,
+    )
+    return members, hyp, p_real, alarm, summary, post.pmf()
+
+
 def aggregate_bayes(
     localised: pd.DataFrame,
     *,
@@ -349,10 +428,8 @@ def aggregate_bayes(
     ``notes``; ``meta["notes"]`` gathers the notes of every label (empty: nothing to
     distrust)."""
     from reefcensus.aggregate.result import (
-        HYPOTHESIS_COLUMNS,
         _by_label,
         _finish,
-        _hyp_rows,
         _usable,
     )
 
@@ -374,69 +451,30 @@ def aggregate_bayes(
     alarms: list[pd.DataFrame] = []
     notes: list[str] = []
     for i, (label, idx) in enumerate(_by_label(df)):
-        sub = df.iloc[idx].reset_index(drop=True)
         given = (label_priors or {}).get(label, priors)
-        used = given
-        label_model = model
-        fixed = given.p_detect is not None and given.false_alarms_per_image is not None
-        # the habitat's coefficients are learnt by a chain, even with P_D and λ fixed
-        fixed = fixed and given.density_covariates is None
-        pilot, p_range = _pilot(
-            sub,
+        members, hyp, p_real, alarm, summary, pmf = _one_label(
+            df.iloc[idx].reset_index(drop=True),
+            idx,
+            label,
             footprints,
-            model=model,
-            priors=given,
-            horizon_s=horizon_s,
-            seed=seed + i,
-            label=label,
-            run=not fixed and (not posterior or (len(sub) > learn_max and given.p_detect is None)),
-            learn_max=learn_max,
-            posterior=posterior,
-        )
-        if not posterior and pilot is not None:
-            used, label_model = _fixed_at_pilot(given, model, pilot)
-        post = label_posterior(
-            sub,
-            footprints,
-            model=label_model,
-            priors=used,
+            model,
+            given,
             sweeps=sweeps,
             burn_in=burn_in,
             horizon_s=horizon_s,
             n_paths=n_paths,
             seed=seed + i,
-            label=label,
-            sample=posterior,
-            p_detect_range=p_range,
-            # a large label: the miss terms at the walk its pilot learnt
-            walk_plug_in=pilot.walk_plug_in if posterior and pilot is not None else None,
+            posterior=posterior,
+            learn_max=learn_max,
             chains=chains,
         )
-        tracks, members, p_real = _tracks(post, idx)
         p_real_all += p_real
-        fa = np.flatnonzero(post.false_alarm)
-        if len(fa):
-            alarms.append(
-                pd.DataFrame(
-                    {
-                        "detection_id": sub["detection_id"].to_numpy()[fa],
-                        "reason": [
-                            f"false alarm (posterior MAP; P(real) = {p:.2f})"
-                            for p in post.p_real[fa]
-                        ],
-                    }
-                )
-            )
-        summary = post.summary()
-        summary["priors"] = _priors_record(given)
+        if alarm is not None:
+            alarms.append(alarm)
         if summary.get("notes"):
             notes += [f"{label}: {v}" for v in summary["notes"]]
         labels[label] = summary
-        pmfs.append(post.pmf())
-        hyp = pd.DataFrame(
-            _hyp_rows(label, 0, [(post.map_score, tracks)], sub["detection_id"].to_numpy()),
-            columns=HYPOTHESIS_COLUMNS,
-        )
+        pmfs.append(pmf)
         per_label.append((members, hyp))
     if alarms:
         rejected = pd.concat([rejected, *alarms], ignore_index=True)
