@@ -4,7 +4,7 @@ the same process (the ratio of their times), with the abundance and the learnt c
 
 The survey is tiles of the lobster preset with a habitat effect (b = 1 per s.d. of one
 smooth covariate; ``distinct`` simulations repeated side by side 40 m apart and one after
-another in time, as in ``benchmarks/run.py``'s ``tiled_lobster_survey``), and one GeoTIFF
+another in time: ``benchmarks/synthetic.py``'s ``lobster_tiles``), and one GeoTIFF
 covering every tile (each tile's own covariate, 0.5 m cells).  Writes
 ``bench-results/density_covariates.json``.
 
@@ -31,43 +31,11 @@ def tiled_habitat_survey(
     covariate of every tile written to ``raster`` (0.5 m cells, 0 between the tiles)."""
     import rasterio
     from rasterio.transform import from_origin
+    from synthetic import lobster_tiles
 
-    from reefcensus.simulate.pointprocess import simulate_point_process
-
-    base = [
-        simulate_point_process("lobster", seed=seed + i, habitat_effect=(effect,))
-        for i in range(distinct)
-    ]
-    duration = max(float(b.footprints["timestamp"].max()) for b in base) + 1000.0
-    dets, foots, n, k = [], [], 0, 0
-    while n < n_detections:
-        b = base[k % distinct]
-        dx, dy, dt = (k % 100) * 40.0, (k // 100) * 40.0, k * duration
-        d = b.detections.assign(
-            x=b.detections["x"] + dx,
-            y=b.detections["y"] + dy,
-            timestamp=b.detections["timestamp"] + dt,
-            individual_id=np.where(
-                b.detections["individual_id"] >= 0, b.detections["individual_id"] + k * 10**5, -1
-            ),
-        )
-        f = b.footprints
-        foots.append(
-            pd.DataFrame(
-                {
-                    "timestamp": f["timestamp"] + dt,
-                    "xmin": f["xmin"] + dx,
-                    "ymin": f["ymin"] + dy,
-                    "xmax": f["xmax"] + dx,
-                    "ymax": f["ymax"] + dy,
-                }
-            )
-        )
-        dets.append(d)
-        n += len(d)
-        k += 1
-    det = pd.concat(dets, ignore_index=True)
-    det["detection_id"] = np.arange(len(det))
+    base, det, foot, k = lobster_tiles(
+        n_detections, distinct=distinct, seed=seed, habitat_effect=(effect,)
+    )
     cell = 0.5
     cols, rows = 100 if k > 100 else k, (k - 1) // 100 + 1
     width, height = int(cols * 40 / cell), int(rows * 40 / cell)
@@ -89,7 +57,7 @@ def tiled_habitat_survey(
         transform=from_origin(0.0, height * cell, cell, cell),
     ) as ds:
         ds.write(grid[None])
-    return det, pd.concat(foots, ignore_index=True), k
+    return det, foot, k
 
 
 def main() -> None:

@@ -151,9 +151,18 @@ def tiled_lobster_survey(
     0.02 false alarms per image, 0.05 m localisation error), ``distinct`` different
     simulations repeated side by side 40 m apart and one after another in time, as one long
     dive.  Returns ``(detections, footprints, tiles)``."""
+    _, det, foot, k = lobster_tiles(n_detections, distinct=distinct, seed=seed)
+    return det, foot, k
+
+
+def lobster_tiles(n_detections: int, *, distinct: int = 40, seed: int = 0, **overrides):
+    """:func:`tiled_lobster_survey` with the ``distinct`` simulations it tiles (made with
+    ``simulate_point_process("lobster", ..., **overrides)``; tile ``i`` is simulation
+    ``i % distinct``, placed at ``((i % 100) * 40 m, (i // 100) * 40 m)``).  Returns
+    ``(simulations, detections, footprints, tiles)``."""
     from reefcensus.simulate.pointprocess import simulate_point_process
 
-    base = [simulate_point_process("lobster", seed=seed + i) for i in range(distinct)]
+    base = [simulate_point_process("lobster", seed=seed + i, **overrides) for i in range(distinct)]
     duration = max(float(b.footprints["timestamp"].max()) for b in base) + 1000.0
     dets, n, k = [], 0, 0
     while n < n_detections:
@@ -183,7 +192,7 @@ def tiled_lobster_survey(
         for c, (col, shift) in enumerate(zip(cols, (dt, dx, dy, dx, dy), strict=True)):
             out[c, at : at + sizes[i]] = f[col].to_numpy() + shift
         at += sizes[i]
-    return det, pd.DataFrame(out.T, columns=cols, copy=False), k
+    return base, det, pd.DataFrame(out.T, columns=cols, copy=False), k
 
 
 def reference_map(det: pd.DataFrame, foot: pd.DataFrame, model, p_detect, lam, seed, n_paths):
