@@ -59,7 +59,7 @@ def check_inputs(cfg: PipelineConfig, base: Path) -> list[Finding]:
         return [Finding("error", "inputs", message, "detections")]
     if path is None:
         return []
-    full = path if path.is_absolute() else base / path
+    full = _detections_file(path, base)
     if full.is_file():
         return []
     what = "a folder, not a file" if full.is_dir() else "file not found"
@@ -86,9 +86,14 @@ def labels_input(cfg: PipelineConfig, base: Path) -> tuple[Path, str] | None:
         except (InputError, OSError):
             return None
     if dc.path is not None:
-        path = dc.path if dc.path.is_absolute() else base / dc.path
+        path = _detections_file(dc.path, base)
         return path, f"detections file {path.name}"
     return None
+
+
+def _detections_file(path: Path, base: Path) -> Path:
+    """``[detections] path`` as the run reads it: relative to the settings' folder."""
+    return path if path.is_absolute() else base / path
 
 
 def labels_key(path: Path, cfg: PipelineConfig) -> str:
